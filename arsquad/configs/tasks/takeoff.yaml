@@ -1,0 +1,19 @@
+# The paper's takeoff task: from (0, 0, 10) m to (0, 0, 150) m, Euler angles zero; reward TOR.
+name: takeoff
+start_position_enu_m: [0.0, 0.0, 10.0]
+start_euler_deg: [0.0, 0.0, 0.0]
+target_position_enu_m: [0.0, 0.0, 150.0]
+runtime_s: 20.0
+control_rate_hz: 50.0
+penalize_early_end: true
+takeoff:
+  closing_reward: 1.0
+  opening_penalty: 1.0
+  crossing_bonus: 100.0
+  distance_weight: 0.01
+bounds_min_enu_m: [-150.0, -150.0, 0.0]
+bounds_max_enu_m: [150.0, 150.0, 300.0]
+randomize_init: false
+takeoff_final_error_m: 1.0
+takeoff_window_error_m: 2.0
+takeoff_window_s: 2.0

@@ -1,0 +1,111 @@
+"""Task configuration: the paper's Quad_Fly tasks as frozen dataclasses, loaded strictly."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from arsquad import config
+from arsquad.config import check
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class InitRandomization:
+    """Half-widths of the uniform distributions of randomised initial states, per axis."""
+
+    position_m: float = 0.5
+    velocity_m_s: float = 0.5
+    roll_pitch_deg: float = 10.0
+    yaw_deg: float = 30.0
+    body_rates_rad_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            check(getattr(self, f.name) >= 0, f"init_randomization.{f.name}", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class TakeoffReward:
+    """The paper's takeoff reward TOR, made deterministic: constants instead of random values."""
+
+    closing_reward: float = 1.0  # per control step in which the height error shrinks
+    opening_penalty: float = 1.0  # per control step in which it grows (or stays)
+    crossing_bonus: float = 100.0  # once, the first time the vehicle reaches the target height
+    distance_weight: float = 0.01  # plus eq. (2) scaled: -w * sum|p - target| per step
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """One task: start, target, timing, reward, bounds and success criterion."""
+
+    name: Literal["hover", "takeoff"]
+    start_position_enu_m: Vec3 = (0.0, 0.0, 10.0)
+    start_euler_deg: Vec3 = (0.0, 0.0, 0.0)  # roll, pitch, yaw (ENU yaw: 0 faces east)
+    target_position_enu_m: Vec3 = (0.0, 0.0, 10.0)
+    runtime_s: float = 5.0  # episode length; the episode is truncated after it
+    control_rate_hz: float = 50.0  # policy actions per second
+    # hover reward per control step: "l1" is the paper's eq. (2), -sum|p - target|;
+    # "udacity" is the Udacity task's 1 - 0.3 sum|p - target|
+    reward: Literal["l1", "udacity"] = "l1"
+    # ending early (crash, out of bounds) also costs the distance term for every remaining step,
+    # as if the vehicle had stayed where it ended: dying early is never a way to stop the penalty
+    penalize_early_end: bool = True
+    takeoff: TakeoffReward = field(default_factory=TakeoffReward)
+    bounds_min_enu_m: Vec3 = (-150.0, -150.0, 0.0)  # leaving the box (or touching z_min) ends it
+    bounds_max_enu_m: Vec3 = (150.0, 150.0, 300.0)
+    randomize_init: bool = False
+    init_randomization: InitRandomization = field(default_factory=InitRandomization)
+    # success: hover, RMS position error over the second half of the episode at most this
+    hover_rms_error_m: float = 0.10
+    # success: takeoff, final height error and height error over the final window at most these
+    takeoff_final_error_m: float = 1.0
+    takeoff_window_error_m: float = 2.0
+    takeoff_window_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        check(self.runtime_s > 0, "runtime_s", "must be > 0")
+        check(self.control_rate_hz > 0, "control_rate_hz", "must be > 0")
+        check(self.max_steps >= 2, "runtime_s", "must hold at least two control steps")
+        lo, hi = self.bounds_min_enu_m, self.bounds_max_enu_m
+        check(all(a < b for a, b in zip(lo, hi)), "bounds_min_enu_m", "must be below bounds_max_enu_m")
+        for key in ("start_position_enu_m", "target_position_enu_m"):
+            p = getattr(self, key)
+            check(all(a < x < b for a, x, b in zip(lo, p, hi)), key, "must lie inside the bounds")
+        check(self.hover_rms_error_m > 0, "hover_rms_error_m", "must be > 0")
+        check(0 < self.takeoff_window_s <= self.runtime_s, "takeoff_window_s", "must be in (0, runtime_s]")
+
+    @property
+    def control_dt_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def max_steps(self) -> int:
+        """Control steps in a full episode."""
+        return int(round(self.runtime_s * self.control_rate_hz))
+
+
+def load_task(task: str | Path | TaskConfig, **overrides: Any) -> TaskConfig:
+    """A shipped task by name (`hover`, `takeoff`), a YAML path or a TaskConfig, with field
+    overrides (e.g. runtime_s=10, randomize_init=True); an unknown override is a ConfigError."""
+    if isinstance(task, TaskConfig):
+        base, where = config.to_dict(task), "task"
+    else:
+        path = config.resolve_named(task, "tasks", "task")
+        base, where = config.read_yaml(path), str(path)
+    if not overrides:
+        return config.from_dict(TaskConfig, base, where)
+    merged = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = list(value) if isinstance(value, tuple) else value
+    return config.from_dict(TaskConfig, merged, f"{where} (with overrides)")
+
+
+def task_names() -> list[str]:
+    return config.shipped_names("tasks")

@@ -1,0 +1,197 @@
+"""The task definitions, written once as pure batched functions of (config, state, memory).
+
+Used by the gymnasium envs, the ARS trainer and the MAVLink pilot alike, so a reward logged from
+a MAVLink flight means what it means in training.
+
+Observation (N, OBS_SIZE), world ENU, body FLU, SI units; slices in `O`:
+  position_error_enu_m = position - target (3), velocity_enu_m_s (3),
+  quaternion_wxyz body->world with w >= 0 (4), body_rates_flu_rad_s (3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from arsquad.sim import frames
+from arsquad.sim.dynamics import make_state
+from arsquad.sim.layout import S
+from arsquad.sim.vehicle import VehicleParams
+from arsquad.tasks.config import TaskConfig
+
+
+class O:
+    """Column slices of the observation."""
+
+    POS_ERR = slice(0, 3)
+    VEL = slice(3, 6)
+    QUAT = slice(6, 10)
+    RATES = slice(10, 13)
+    SIZE = 13
+    NAMES = (
+        "pos_err_x_m", "pos_err_y_m", "pos_err_z_m",
+        "vel_x_m_s", "vel_y_m_s", "vel_z_m_s",
+        "quat_w", "quat_x", "quat_y", "quat_z",
+        "rate_x_rad_s", "rate_y_rad_s", "rate_z_rad_s",
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Memory:
+    """What a task remembers across the control steps of an episode, batched (N,)."""
+
+    step: np.ndarray  # control steps taken
+    prev_height_error_m: np.ndarray  # |target z - z| after the previous step (takeoff)
+    crossed: np.ndarray  # reached the target height at least once (takeoff)
+    sq_error_sum_m2: np.ndarray  # sum of squared position errors over the second half (hover)
+    sq_error_count: np.ndarray
+    window_max_height_error_m: np.ndarray  # max |target z - z| over the final window (takeoff)
+
+    def take(self, idx) -> "Memory":
+        return Memory(**{k: v[idx] for k, v in self.__dict__.items()})
+
+    def put(self, idx, other: "Memory") -> "Memory":
+        """A copy with rows idx replaced by other's rows."""
+        out = {}
+        for k, v in self.__dict__.items():
+            v = v.copy()
+            v[idx] = getattr(other, k)
+            out[k] = v
+        return Memory(**out)
+
+
+def initial_state(
+    task: TaskConfig, params: VehicleParams, rng: np.random.Generator | None, n: int = 1
+) -> np.ndarray:
+    """n start states: the task's start pose, at rest with rotors at hover speed, or randomised
+    about it (uniform per axis, half-widths in task.init_randomization) when task.randomize_init."""
+    pos = np.tile(np.asarray(task.start_position_enu_m, dtype=float), (n, 1))
+    euler = np.tile(np.radians(task.start_euler_deg), (n, 1))
+    vel = np.zeros((n, 3))
+    rates = np.zeros((n, 3))
+    if task.randomize_init:
+        if rng is None:
+            raise ValueError("randomize_init needs a random generator")
+        r = task.init_randomization
+        pos += rng.uniform(-r.position_m, r.position_m, (n, 3))
+        vel += rng.uniform(-r.velocity_m_s, r.velocity_m_s, (n, 3))
+        tilt = np.radians(r.roll_pitch_deg)
+        euler += np.column_stack(
+            [
+                rng.uniform(-tilt, tilt, (n, 2)),
+                rng.uniform(-np.radians(r.yaw_deg), np.radians(r.yaw_deg), (n, 1)),
+            ]
+        )
+        rates += rng.uniform(-r.body_rates_rad_s, r.body_rates_rad_s, (n, 3))
+    q = frames.quat_from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
+    return make_state(n, pos, vel, q, rates, params.hover_rotor_speed_rad_s)
+
+
+def observation(task: TaskConfig, state: np.ndarray) -> np.ndarray:
+    """The policy's input (N, O.SIZE) for states (N, S.SIZE)."""
+    obs = np.empty((state.shape[0], O.SIZE), dtype=np.float64)
+    obs[:, O.POS_ERR] = state[:, S.POS] - np.asarray(task.target_position_enu_m)
+    obs[:, O.VEL] = state[:, S.VEL]
+    obs[:, O.QUAT] = frames.quat_canonical(state[:, S.QUAT])
+    obs[:, O.RATES] = state[:, S.RATES]
+    return obs
+
+
+def initial_memory(task: TaskConfig, state: np.ndarray) -> Memory:
+    n = state.shape[0]
+    return Memory(
+        step=np.zeros(n, dtype=np.int64),
+        prev_height_error_m=np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2]),
+        crossed=np.zeros(n, dtype=bool),
+        sq_error_sum_m2=np.zeros(n),
+        sq_error_count=np.zeros(n, dtype=np.int64),
+        window_max_height_error_m=np.zeros(n),
+    )
+
+
+def termination(task: TaskConfig, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(crashed, out_of_bounds), each (N,) bool: either ends the episode as a failure."""
+    crashed = state[:, S.CRASHED] > 0.5
+    p = state[:, S.POS]
+    lo = np.asarray(task.bounds_min_enu_m)
+    hi = np.asarray(task.bounds_max_enu_m)
+    out = np.any((p <= lo) | (p > hi), axis=1)  # touching the floor of the box counts as out
+    return crashed, out
+
+
+def _distance_l1(task: TaskConfig, state: np.ndarray) -> np.ndarray:
+    return np.abs(state[:, S.POS] - np.asarray(task.target_position_enu_m)).sum(axis=1)
+
+
+def step_reward(
+    task: TaskConfig, state: np.ndarray, memory: Memory, failed: np.ndarray
+) -> tuple[np.ndarray, Memory]:
+    """Reward (N,) for the control step that ended in `state`, and the updated memory.
+
+    `failed` marks episodes that ended this step by crash or leaving the bounds."""
+    dist = _distance_l1(task, state)
+    step = memory.step + 1
+    remaining = np.where(failed, task.max_steps - step, 0)
+    if task.name == "hover":
+        # eq. (2): R = R - sum|(x, y, z) - (tx, ty, tz)|; Udacity: 1 - 0.3 sum|...|
+        weight, offset = (1.0, 0.0) if task.reward == "l1" else (0.3, 1.0)
+        reward = offset - weight * dist
+        early = weight * dist
+        crossed = memory.crossed
+    else:
+        tor = task.takeoff
+        height_error = np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2])
+        closing = height_error < memory.prev_height_error_m
+        reward = np.where(closing, tor.closing_reward, -tor.opening_penalty)
+        first_cross = (state[:, S.POS][:, 2] >= task.target_position_enu_m[2]) & ~memory.crossed
+        reward = reward + np.where(first_cross, tor.crossing_bonus, 0.0) - tor.distance_weight * dist
+        early = tor.opening_penalty + tor.distance_weight * dist
+        crossed = memory.crossed | first_cross
+    if task.penalize_early_end:
+        reward = reward - remaining * early
+    # success bookkeeping
+    err2 = np.sum((state[:, S.POS] - np.asarray(task.target_position_enu_m)) ** 2, axis=1)
+    second_half = step > task.max_steps // 2
+    height_error = np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2])
+    window_start = task.max_steps - int(round(task.takeoff_window_s * task.control_rate_hz))
+    in_window = step > window_start
+    new_memory = Memory(
+        step=step,
+        prev_height_error_m=height_error,
+        crossed=crossed,
+        sq_error_sum_m2=memory.sq_error_sum_m2 + np.where(second_half, err2, 0.0),
+        sq_error_count=memory.sq_error_count + second_half,
+        window_max_height_error_m=np.where(
+            in_window, np.maximum(memory.window_max_height_error_m, height_error), 0.0
+        ),
+    )
+    return reward, new_memory
+
+
+def truncation(task: TaskConfig, memory: Memory) -> np.ndarray:
+    """(N,) bool: the episode has run its full length."""
+    return memory.step >= task.max_steps
+
+
+def rms_error_second_half_m(memory: Memory) -> np.ndarray:
+    """RMS position error over the second half of the episode (nan before it started)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(memory.sq_error_sum_m2 / memory.sq_error_count)
+
+
+def success(task: TaskConfig, state: np.ndarray, memory: Memory, failed: np.ndarray) -> np.ndarray:
+    """(N,) bool, meaningful on an episode's last step: the task's success criterion.
+
+    hover: never crashed or out of bounds, RMS position error over the second half <= 0.10 m.
+    takeoff: no crash, final height error <= 1 m and <= 2 m over the final 2 s."""
+    complete = (memory.step >= task.max_steps) & ~failed
+    if task.name == "hover":
+        rms = rms_error_second_half_m(memory)
+        return complete & (rms <= task.hover_rms_error_m)
+    final_error = np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2])
+    return (
+        complete
+        & (final_error <= task.takeoff_final_error_m)
+        & (memory.window_max_height_error_m <= task.takeoff_window_error_m)
+    )
