@@ -8,7 +8,10 @@ __version__ = "0.1.0"
 
 
 def _register() -> None:
-    from gymnasium.envs.registration import register, registry
+    try:
+        from gymnasium.envs.registration import register, registry
+    except ImportError:  # a companion computer running only policies needs no gymnasium
+        return
 
     for env_id, task in (("arsquad/Hover-v0", "hover"), ("arsquad/Takeoff-v0", "takeoff")):
         if env_id in registry:

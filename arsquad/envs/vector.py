@@ -14,7 +14,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from arsquad.envs.spec import action_space, make_spec, observation_space, to_space
-from arsquad.tasks import episode
+from arsquad.tasks import core, episode
 
 
 class QuadVectorEnv(VectorEnv):
@@ -48,10 +48,10 @@ class QuadVectorEnv(VectorEnv):
 
     def _reset_envs(self, idx: np.ndarray) -> episode.Episodes:
         """Fresh episodes for the envs in idx, each drawing from its own generator."""
-        state = np.concatenate(
-            [episode.core.initial_state(self.spec_.task, self.spec_.params, self._rngs[i], 1) for i in idx]
-        )
-        return episode.start(self.spec_, state)[0]
+        task = self.spec_.task
+        noise = np.concatenate([core.sample_init_noise(task, self._rngs[i], 1) for i in idx])
+        state = core.initial_state_from_noise(task, self.spec_.params, noise)
+        return episode.Episodes(state, core.initial_memory(task, state))
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         if seed is None:
@@ -68,7 +68,7 @@ class QuadVectorEnv(VectorEnv):
         ]
         self._episodes = self._reset_envs(np.arange(self.num_envs))
         self._autoreset[:] = False
-        obs = episode.core.observation(self.spec_.task, self._episodes.state)
+        obs = core.observation(self.spec_.task, self._episodes.state)
         return to_space(obs, self.single_observation_space), self._infos(None, np.zeros(self.num_envs, dtype=bool))
 
     def step(self, actions):
@@ -76,18 +76,21 @@ class QuadVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
         r = episode.step(self.spec_, self._episodes, a)
-        episodes = r.episodes
-        reward, terminated, truncated = r.reward.copy(), r.terminated.copy(), r.truncated.copy()
+        episodes, obs = r.episodes, r.obs
+        reward, terminated, truncated = r.reward, r.terminated.copy(), r.truncated.copy()
         was_reset = self._autoreset.copy()
         if was_reset.any():
             # NEXT_STEP autoreset: envs that ended on the previous step start over, ignoring
             # this step's action, with reward 0 and no termination
             idx = np.flatnonzero(was_reset)
-            episodes = episodes.put(idx, self._reset_envs(idx))
+            fresh = self._reset_envs(idx)
+            episodes = episodes.put(idx, fresh)
+            obs = obs.copy()
+            obs[idx] = core.observation(self.spec_.task, fresh.state)
+            reward = reward.copy()
             reward[idx], terminated[idx], truncated[idx] = 0.0, False, False
         self._episodes = episodes
         self._autoreset = terminated | truncated
-        obs = episode.core.observation(self.spec_.task, episodes.state)
         return to_space(obs, self.single_observation_space), reward, terminated, truncated, self._infos(r, was_reset)
 
     def _infos(self, r: episode.StepResult | None, was_reset: np.ndarray) -> dict[str, Any]:
@@ -95,10 +98,12 @@ class QuadVectorEnv(VectorEnv):
         everyone = np.ones(self.num_envs, dtype=bool)
         infos: dict[str, Any] = {}
         for key, value in episode.state_info(self.spec_, self._episodes).items():
-            infos[key], infos[f"_{key}"] = value.astype(np.float64), everyone.copy()
+            infos[key], infos[f"_{key}"] = value, everyone.copy()
         if r is None:
             return infos
         stepped = ~was_reset  # a reset env reports its reset info only
+        if not stepped.any():
+            return infos
         for key, value in (("crashed", r.crashed), ("out_of_bounds", r.out_of_bounds)):
             infos[key], infos[f"_{key}"] = np.where(stepped, value, False), stepped.copy()
         ended = stepped & (r.terminated | r.truncated)

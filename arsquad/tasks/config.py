@@ -75,8 +75,18 @@ class TaskConfig:
         for key in ("start_position_enu_m", "target_position_enu_m"):
             p = getattr(self, key)
             check(all(a < x < b for a, x, b in zip(lo, p, hi)), key, "must lie inside the bounds")
+        if self.randomize_init:
+            r = self.init_randomization.position_m
+            start = self.start_position_enu_m
+            check(
+                all(a < x - r and x + r < b for a, x, b in zip(lo, start, hi)),
+                "init_randomization.position_m",
+                "randomised start positions would leave the bounds",
+            )
         check(self.hover_rms_error_m > 0, "hover_rms_error_m", "must be > 0")
-        check(0 < self.takeoff_window_s <= self.runtime_s, "takeoff_window_s", "must be in (0, runtime_s]")
+        check(self.takeoff_window_s > 0, "takeoff_window_s", "must be > 0")
+        if self.name == "takeoff":
+            check(self.takeoff_window_s <= self.runtime_s, "takeoff_window_s", "must be <= runtime_s")
 
     @property
     def control_dt_s(self) -> float:

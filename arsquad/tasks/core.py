@@ -61,31 +61,40 @@ class Memory:
         return Memory(**out)
 
 
+INIT_NOISE_SIZE = 12  # position (3), velocity (3), roll/pitch (2), yaw (1), body rates (3)
+
+
+def sample_init_noise(task: TaskConfig, rng: np.random.Generator | None, n: int = 1) -> np.ndarray:
+    """(n, INIT_NOISE_SIZE) uniform draws in [-1, 1] for randomised starts (zeros when the task
+    does not randomise). The only use of the RNG in a reset, so one generator per env reproduces
+    the same starts whether the envs are stepped alone or in a batch."""
+    if not task.randomize_init:
+        return np.zeros((n, INIT_NOISE_SIZE))
+    if rng is None:
+        raise ValueError("randomize_init needs a random generator")
+    return rng.uniform(-1.0, 1.0, (n, INIT_NOISE_SIZE))
+
+
 def initial_state(
     task: TaskConfig, params: VehicleParams, rng: np.random.Generator | None, n: int = 1
 ) -> np.ndarray:
     """n start states: the task's start pose, at rest with rotors at hover speed, or randomised
     about it (uniform per axis, half-widths in task.init_randomization) when task.randomize_init."""
-    pos = np.tile(np.asarray(task.start_position_enu_m, dtype=float), (n, 1))
-    euler = np.tile(np.radians(task.start_euler_deg), (n, 1))
-    vel = np.zeros((n, 3))
-    rates = np.zeros((n, 3))
-    if task.randomize_init:
-        if rng is None:
-            raise ValueError("randomize_init needs a random generator")
-        r = task.init_randomization
-        pos += rng.uniform(-r.position_m, r.position_m, (n, 3))
-        vel += rng.uniform(-r.velocity_m_s, r.velocity_m_s, (n, 3))
-        tilt = np.radians(r.roll_pitch_deg)
-        euler += np.column_stack(
-            [
-                rng.uniform(-tilt, tilt, (n, 2)),
-                rng.uniform(-np.radians(r.yaw_deg), np.radians(r.yaw_deg), (n, 1)),
-            ]
-        )
-        rates += rng.uniform(-r.body_rates_rad_s, r.body_rates_rad_s, (n, 3))
+    return initial_state_from_noise(task, params, sample_init_noise(task, rng, n))
+
+
+def initial_state_from_noise(task: TaskConfig, params: VehicleParams, noise: np.ndarray) -> np.ndarray:
+    """Start states from draws of sample_init_noise, scaled by the randomisation half-widths."""
+    r = task.init_randomization
+    half_width = np.repeat(
+        [r.position_m, r.velocity_m_s, np.radians(r.roll_pitch_deg), np.radians(r.yaw_deg), r.body_rates_rad_s],
+        [3, 3, 2, 1, 3],
+    )
+    d = noise * half_width
+    pos = np.asarray(task.start_position_enu_m, dtype=float) + d[:, 0:3]
+    euler = np.radians(task.start_euler_deg) + d[:, 6:9]
     q = frames.quat_from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
-    return make_state(n, pos, vel, q, rates, params.hover_rotor_speed_rad_s)
+    return make_state(len(noise), pos, d[:, 3:6], q, d[:, 9:12], params.hover_rotor_speed_rad_s)
 
 
 def observation(task: TaskConfig, state: np.ndarray) -> np.ndarray:

@@ -111,12 +111,12 @@ def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResul
 
 def state_info(spec: EpisodeSpec, episodes: Episodes) -> dict[str, np.ndarray]:
     """The true state under named keys, SI units, ENU/FLU, batched (N, ...)."""
-    s = episodes.state
+    s = episodes.state  # every step makes a new state array, so views stay valid
     return {
         "sim_time_s": episodes.memory.step * spec.task.control_dt_s,
-        "position_m": s[:, S.POS].copy(),
-        "velocity_m_s": s[:, S.VEL].copy(),
-        "quaternion_wxyz": s[:, S.QUAT].copy(),
-        "body_rates_rad_s": s[:, S.RATES].copy(),
-        "rotor_speeds_rad_s": s[:, S.ROTORS].copy(),
+        "position_m": s[:, S.POS],
+        "velocity_m_s": s[:, S.VEL],
+        "quaternion_wxyz": s[:, S.QUAT],
+        "body_rates_rad_s": s[:, S.RATES],
+        "rotor_speeds_rad_s": s[:, S.ROTORS],
     }

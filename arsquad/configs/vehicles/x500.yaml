@@ -18,7 +18,7 @@ drag_area_flu_m2: [0.02, 0.02, 0.05]  # estimate: the gz model has rotor drag on
 air_density_kg_m3: 1.2
 gravity_m_s2: 9.81
 crash_speed_m_s: 3.0
-physics_rate_hz: 200.0
+physics_rate_hz: 100.0
 rate_controller:
   p_per_s: [25.0, 25.0, 12.0]
   i_per_s2: [50.0, 50.0, 20.0]
