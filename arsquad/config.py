@@ -27,8 +27,14 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _convert(value: Any, tp: Any, where: str) -> Any:
-    """Convert a YAML value to the annotated type `tp`, or raise ConfigError naming `where`."""
+def _at(source: str, key: str) -> str:
+    """Error prefix: "file: key" (or just "file" at the top level)."""
+    return f"{source}: {key}" if key else source
+
+
+def _convert(value: Any, tp: Any, source: str, key: str) -> Any:
+    """Convert a YAML value to the annotated type `tp`, or raise ConfigError naming file and key."""
+    where = _at(source, key)
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin in (typing.Union, types.UnionType):
@@ -38,7 +44,7 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         errors = []
         for a in non_none:
             try:
-                return _convert(value, a, where)
+                return _convert(value, a, source, key)
             except ConfigError as exc:
                 errors.append(str(exc))
         raise ConfigError(errors[0] if errors else f"{where}: bad value {value!r}")
@@ -50,12 +56,16 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected a list, got {type(value).__name__}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+            return tuple(_convert(v, args[0], source, f"{key}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
-        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(_convert(v, a, source, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
     if dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, where)
+        return from_dict(tp, value, source, key)
+    if tp is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__}")
+        return dict(value)  # checked by whoever consumes it (e.g. task overrides, strictly)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
@@ -77,18 +87,18 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
     raise TypeError(f"unsupported config field type {_type_name(tp)} at {where}")
 
 
-def from_dict(cls: type[T], data: Any, where: str) -> T:
-    """Build dataclass `cls` from a mapping, strictly; `where` prefixes every error ("file: key")."""
+def from_dict(cls: type[T], data: Any, source: str, key: str = "") -> T:
+    """Build dataclass `cls` from a mapping, strictly. `source` names the file (or origin) in
+    every error, `key` the path of this mapping inside it ("" at the top)."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{_at(source, key)}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(set(data) - set(fields), key=str)
     if unknown:
-        raise ConfigError(f"{_join(where, unknown[0])}: unknown key (known: {', '.join(fields)})")
+        raise ConfigError(f"{_at(source, _key(key, unknown[0]))}: unknown key (known: {', '.join(fields)})")
     kwargs = {}
     for name, field in fields.items():
-        key_where = _join(where, name)
         if name not in data:
             has_default = (
                 field.default is not dataclasses.MISSING
@@ -96,16 +106,16 @@ def from_dict(cls: type[T], data: Any, where: str) -> T:
             )
             if has_default:
                 continue
-            raise ConfigError(f"{key_where}: missing key")
-        kwargs[name] = _convert(data[name], hints[name], key_where)
+            raise ConfigError(f"{_at(source, _key(key, name))}: missing key")
+        kwargs[name] = _convert(data[name], hints[name], source, _key(key, name))
     try:
         return cls(**kwargs)
-    except ConfigError as exc:
-        raise ConfigError(f"{where.split(':')[0]}: {exc}") from None
+    except ConfigError as exc:  # a check in __post_init__: "key: message"
+        raise ConfigError(f"{source}: {exc}") from None
 
 
-def _join(where: str, key: str) -> str:
-    return f"{where}.{key}" if ":" in where else f"{where}: {key}"
+def _key(parent: str, name: str) -> str:
+    return f"{parent}.{name}" if parent else str(name)
 
 
 def to_dict(obj: Any) -> Any:

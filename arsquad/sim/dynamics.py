@@ -5,10 +5,11 @@ MAVLink vehicle) calls `step`. Inside, a compiled kernel (numba) runs per enviro
 physics step:
   1. `ctbr` only: the PX4-style rate PID and mixer turn (collective thrust, body rates) into rotor
      speed commands; `motors`: the commands map linearly to rotor speed setpoints.
-  2. RK4 over position, velocity, attitude quaternion, body rates and rotor speeds, the rotor
-     speed commands held for the step: 6-DOF rigid body (Euler's equations, diagonal inertia),
-     rotor thrust (quadratic, or the Udacity advance-ratio propeller), reaction yaw torque,
-     first-order motor lag (separate rise and fall constants), quadratic body drag, gravity.
+  2. First-order motor lag (separate rise and fall constants), integrated exactly for the
+     command held over the step; then RK4 over position, velocity, attitude quaternion and body
+     rates, each stage with the rotor speeds of its instant: 6-DOF rigid body (Euler's
+     equations, diagonal inertia), rotor thrust (quadratic, or the Udacity advance-ratio
+     propeller), reaction yaw torque, quadratic body drag, gravity.
   3. Ground contact at z = 0 (ENU): the vehicle never sinks below it; touching down faster than
      crash_speed_m_s or upside down latches `crashed`, which freezes the vehicle.
 RK4 at the vehicle's physics rate keeps a 2 s aggressive manoeuvre within 1 cm and 0.5 degree of
@@ -70,8 +71,9 @@ _PARALLEL_MIN_BATCH = 512  # below this, handing work to threads costs more than
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _derivative(x, w_cmd, p, dx):
-    """Time derivative dx of the continuous state x (17,) with rotor speed commands w_cmd (4,)."""
+def _derivative(x, p, dx):
+    """Time derivative dx of the continuous state x (17,). Rotor speeds are inputs here: the
+    motor lag is integrated exactly by the caller, so their derivative entries are 0."""
     qw, qx, qy, qz = x[_S_QUAT0], x[_S_QUAT0 + 1], x[_S_QUAT0 + 2], x[_S_QUAT0 + 3]
     # rotation body (FLU) -> world (ENU), from a unit quaternion
     r00 = 1 - 2 * (qy * qy + qz * qz)
@@ -119,10 +121,7 @@ def _derivative(x, w_cmd, p, dx):
         tau_x += ry * t_i
         tau_y -= rx * t_i
         tau_z -= p[_P_ROTOR_SPIN0 + i] * k_yaw * t_i  # a CCW rotor drags the body clockwise
-        # first-order motor lag; a zero time constant is handled by the caller (instantaneous)
-        err = w_cmd[i] - x[_S_ROTORS0 + i]
-        tau_m = p[_P_TAU_UP] if err > 0.0 else p[_P_TAU_DOWN]
-        dx[_S_ROTORS0 + i] = err / tau_m if tau_m > 0.0 else 0.0
+        dx[_S_ROTORS0 + i] = 0.0
 
     # body forces: rotor thrust along body z, quadratic drag per body axis
     fbx = -p[_P_DRAG0] * abs(vbx) * vbx
@@ -199,6 +198,8 @@ def _ground_contact(s, p):
     body_z_up = 1 - 2 * (qx * qx + qy * qy)  # world z component of the body z axis
     if s[_S_VEL0 + 2] < -p[_P_CRASH_SPEED] or body_z_up < 0.0:
         s[_S_CRASHED] = 1.0
+        for i in range(4):
+            s[_S_ROTORS0 + i] = 0.0  # the motors are cut at once
     else:
         # resting on its legs: level the airframe, keep the heading
         yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
@@ -221,6 +222,8 @@ def _step_one(s, cmd, level, p, dt, n_steps, scratch):
     w_cmd = scratch[5, :4]
     alpha = scratch[5, 4:7]
     torque = scratch[6, :4]
+    w_half = scratch[6, 4:8]
+    w_end = scratch[6, 8:12]
     for _ in range(n_steps):
         if s[_S_CRASHED] > 0.5:
             for i in range(4):
@@ -231,23 +234,36 @@ def _step_one(s, cmd, level, p, dt, n_steps, scratch):
         else:
             for i in range(4):
                 w_cmd[i] = min(max(cmd[i], 0.0), 1.0) * p[_P_W_MAX]
-        for i in range(4):  # instantaneous motors (time constant 0) jump to their command
-            up = w_cmd[i] > s[_S_ROTORS0 + i]
-            if (up and p[_P_TAU_UP] <= 0.0) or (not up and p[_P_TAU_DOWN] <= 0.0):
+        # first-order motor lag, exact for a command held over the step:
+        # w(t) = w_cmd + (w0 - w_cmd) exp(-t / tau), tau the rise or fall constant (0: a jump)
+        for i in range(4):
+            w0 = s[_S_ROTORS0 + i]
+            tau = p[_P_TAU_UP] if w_cmd[i] > w0 else p[_P_TAU_DOWN]
+            if tau > 0.0:
+                decay_half = math.exp(-0.5 * dt / tau)
+            else:
+                decay_half = 0.0
                 s[_S_ROTORS0 + i] = w_cmd[i]
+            w_half[i] = w_cmd[i] + (w0 - w_cmd[i]) * decay_half
+            w_end[i] = w_cmd[i] + (w0 - w_cmd[i]) * decay_half * decay_half
+        # RK4 over the rigid body, the rotor speeds of each stage taken from the exact lag
         x = s[:_NC]
-        _derivative(x, w_cmd, p, k1)
+        _derivative(x, p, k1)
         for j in range(_NC):
             tmp[j] = x[j] + 0.5 * dt * k1[j]
-        _derivative(tmp, w_cmd, p, k2)
+        tmp[_S_ROTORS] = w_half
+        _derivative(tmp, p, k2)
         for j in range(_NC):
             tmp[j] = x[j] + 0.5 * dt * k2[j]
-        _derivative(tmp, w_cmd, p, k3)
+        tmp[_S_ROTORS] = w_half
+        _derivative(tmp, p, k3)
         for j in range(_NC):
             tmp[j] = x[j] + dt * k3[j]
-        _derivative(tmp, w_cmd, p, k4)
+        tmp[_S_ROTORS] = w_end
+        _derivative(tmp, p, k4)
         for j in range(_NC):
             x[j] += dt / 6.0 * (k1[j] + 2 * k2[j] + 2 * k3[j] + k4[j])
+        x[_S_ROTORS] = w_end
         norm = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
         for j in range(_S_QUAT0, _S_QUAT0 + 4):
             x[j] /= norm
@@ -286,11 +302,11 @@ def _run_kernel(state, command, level, p, dt, n_steps):
 
 def control_level_id(control: str | int) -> int:
     """The kernel's id of a control level name ("motors" or "ctbr")."""
-    if isinstance(control, str):
-        if control not in CONTROL_LEVELS:
-            raise ValueError(f"unknown control level {control!r} (known: {', '.join(CONTROL_LEVELS)})")
+    if isinstance(control, str) and control in CONTROL_LEVELS:
         return CONTROL_LEVELS[control]
-    return int(control)
+    if not isinstance(control, str) and control in CONTROL_LEVELS.values():
+        return int(control)
+    raise ValueError(f"unknown control level {control!r} (known: {', '.join(CONTROL_LEVELS)})")
 
 
 def step(

@@ -127,17 +127,20 @@ def test_free_fall_with_motor_spin_down_matches_double_integral(x500):
     p = no_drag(x500)
     assert p.motor_tau_down_s == 0.025
     w0 = p.hover_rotor_speed_rad_s
-    err = _spin_down_errors(p, p.physics_dt_s)
-    # At 200 Hz, dt / tau = 0.2 (dt / (tau/2) = 0.4 for the thrust): RK4 leaves a velocity
-    # error of 4.7e-6 m/s once the thrust has died out, so z drifts to 1.4e-5 m at 3 s
-    # (measured). Bounds: 5e-5 m, 2e-5 m/s, 1e-5 w0 on the rotor speed.
-    assert err[0] < 5e-5 and err[1] < 2e-5 and err[2] < 1e-5 * w0
-    # ... and that residue is RK4's truncation error, not a model error: halving dt twice cuts
-    # it by 2^4 each time (measured 17x and 16.5x), to < 1e-7 m at 1.25 ms.
-    err_half = _spin_down_errors(p, p.physics_dt_s / 2)
-    err_quarter = _spin_down_errors(p, p.physics_dt_s / 4)
-    assert 12 < err[0] / err_half[0] < 22 and 12 < err_half[0] / err_quarter[0] < 22
-    assert err_quarter[0] < 1e-7
+    # a fixed 2.5 ms step (dt / tau = 0.1) so that this checks the model, whatever the preset's
+    # physics rate; the preset rate's accuracy is test_rk4_at_physics_rate_matches_fine_reference
+    dt = 0.0025
+    err = _spin_down_errors(p, dt)
+    # RK4 leaves a velocity error of 2.7e-7 m/s once the thrust has died out, so z drifts to
+    # 8.2e-7 m at 3 s (measured). Bounds: 5e-6 m, 2e-6 m/s, 1e-6 w0 on the rotor speed. A wrong
+    # tau (or no lag) is a 0.1 m error.
+    assert err[0] < 5e-6 and err[1] < 2e-6 and err[2] < 1e-6 * w0
+    # ... and that residue is RK4's truncation error, not a model error: halving dt cuts it by
+    # 2^4 (measured 17x and 16.5x from 5 ms), to 5e-8 m at 1.25 ms.
+    err_coarse = _spin_down_errors(p, 2 * dt)
+    err_fine = _spin_down_errors(p, dt / 2)
+    assert 12 < err_coarse[0] / err[0] < 22 and 12 < err[0] / err_fine[0] < 22
+    assert err_fine[0] < 1e-7
 
 
 def test_drag_matches_closed_form(x500):
@@ -156,7 +159,8 @@ def test_drag_matches_closed_form(x500):
     for i in range(1, 21):
         s = step(s, np.zeros((1, 4)), p, "motors", n_steps=n)
         t = float(i)
-        # RK4 at 200 Hz on these smooth solutions: measured relative errors ~1e-12
+        # RK4 at the physics rate (100 Hz) on these smooth solutions: measured relative errors
+        # <= 4e-12; 1e-9 still tells a per-axis from a total-speed drag law apart by far
         assert s[0, 3] == pytest.approx(v0 / (1 + dx * v0 * t / m), rel=1e-9)
         assert s[0, 0] == pytest.approx((m / dx) * math.log(1 + dx * v0 * t / m), rel=1e-9)
         assert s[0, 5] == pytest.approx(-vt * math.tanh(g * t / vt), rel=1e-9)
@@ -186,9 +190,9 @@ def test_torque_free_rotation_conserves_angular_momentum_and_energy(vehicle):
     for i in range(1, 251):  # 5 s
         s = step(s, cmd, p, "motors", n_steps=n)
         L, E = invariants(s)
-        # measured worst drift over the 5 s: |dL|/|L| 3e-8 (udacity, 100 Hz), 3e-9 (x500),
-        # 7e-10 (crazyflie); |dE|/E 2e-9 or less. 1e-6 leaves a 30x margin; a sign error in
-        # w x J w or in the quaternion kinematics gives O(1) drift within a second.
+        # measured worst drift over the 5 s: |dL|/|L| 3e-8 (udacity, 100 Hz), 5e-8 (x500,
+        # 100 Hz), 2e-9 (crazyflie, 200 Hz); |dE|/E 1e-8 or less. 1e-6 leaves a 20x margin; a
+        # sign error in w x J w or in the quaternion kinematics gives O(1) drift within a second.
         assert np.linalg.norm(L - L0) / np.linalg.norm(L0) < 1e-6
         assert abs(E - E0) / E0 < 1e-6
         assert np.linalg.norm(s[0, S.QUAT]) == pytest.approx(1.0, abs=1e-12)
@@ -219,10 +223,6 @@ def test_rotor_torques_match_r_cross_f(vehicle):
     np.testing.assert_allclose(alpha, expected, rtol=1e-4, atol=1e-6 * np.abs(expected).max())
     # vertical acceleration: total thrust / m - g (level body)
     assert s1[0, 5] / dt == pytest.approx(thrusts.sum() / p.mass_kg - p.gravity_m_s2, rel=1e-6, abs=1e-6)
-
-
-def _rotor_indices(params, predicate):
-    return [i for i in range(4) if predicate(i)]
 
 
 @pytest.mark.parametrize("direction", [+1, -1])
@@ -406,27 +406,40 @@ def test_on_ground_stays_below_weight_and_lifts_off_above(vehicle):
 
 
 # ---- integration accuracy ---------------------------------------------------------------------
+N_MANOEUVRES = 16
+
+
 def test_rk4_at_physics_rate_matches_fine_reference(vehicle):
-    # A 2 s aggressive manoeuvre at the vehicle's physics rate vs a 0.1 ms reference, same
-    # motor command sequence (hover + U(-0.2, 0.2) per rotor, new every 20 ms). Requirement:
-    # within 1 cm and 0.5 degree. Measured over seeds 0-4: < 0.2 mm and < 0.01 degree.
+    # 2 s aggressive manoeuvres at the vehicle's physics rate vs a 0.1 ms reference, the same
+    # motor command sequence for both (hover + U(-0.2, 0.2) per rotor, new every 20 ms), 16
+    # different sequences flown as one batch. Requirement: within 1 cm and 0.5 degree.
     p = vehicle
     rng = np.random.default_rng(2024)
-    commands = p.hover_motor_command + rng.uniform(-0.2, 0.2, size=(100, 4))
+    commands = p.hover_motor_command + rng.uniform(-0.2, 0.2, size=(100, N_MANOEUVRES, 4))
     assert np.all((commands >= 0) & (commands <= 1))  # no clipping hides the manoeuvre
-    coarse = fine = hover_state(p, position_enu_m=(0.0, 0.0, 100.0))
+    start = hover_state(p, n=N_MANOEUVRES, position_enu_m=(0.0, 0.0, 100.0))
+    coarse = fine = start
     n_coarse = steps_for(0.02, p.physics_dt_s)
-    max_rate, min_z = 0.0, np.inf
+    max_rate = np.zeros(N_MANOEUVRES)
+    min_z = np.full(N_MANOEUVRES, np.inf)
     for c in commands:
-        coarse = step(coarse, c[None], p, "motors", n_steps=n_coarse)
-        fine = step(fine, c[None], p, "motors", dt_s=1e-4, n_steps=200)
-        max_rate = max(max_rate, np.abs(fine[0, S.RATES]).max())
-        min_z = min(min_z, fine[0, 2], coarse[0, 2])
-    travel = np.linalg.norm(fine[0, S.POS] - [0.0, 0.0, 100.0])
-    assert max_rate > 2.0 and travel > 5.0  # aggressive: measured 6-40 rad/s and 10-19 m
-    assert min_z > 10.0 and fine[0, S.CRASHED] == 0.0 and coarse[0, S.CRASHED] == 0.0
-    assert np.linalg.norm(coarse[0, S.POS] - fine[0, S.POS]) < 0.01
-    assert math.degrees(quat_angle_rad(coarse[0, S.QUAT], fine[0, S.QUAT])) < 0.5
+        coarse = step(coarse, c, p, "motors", n_steps=n_coarse)
+        fine = step(fine, c, p, "motors", dt_s=1e-4, n_steps=200)
+        max_rate = np.maximum(max_rate, np.abs(fine[:, S.RATES]).max(axis=1))
+        min_z = np.minimum(min_z, np.minimum(fine[:, 2], coarse[:, 2]))
+    travel = np.linalg.norm(fine[:, S.POS] - start[:, S.POS], axis=1)
+    # every one is aggressive (measured: peak body rates 3.8-46 rad/s, 4-19 m travelled) and
+    # stays well clear of the ground (a contact would make the comparison meaningless)
+    assert np.all(max_rate > 2.0) and np.all(travel > 2.0) and np.median(travel) > 5.0
+    assert np.all(min_z > 10.0) and not np.any(fine[:, S.CRASHED]) and not np.any(coarse[:, S.CRASHED])
+    pos_err = np.linalg.norm(coarse[:, S.POS] - fine[:, S.POS], axis=1)
+    ang_err = np.degrees([quat_angle_rad(a, b) for a, b in zip(coarse[:, S.QUAT], fine[:, S.QUAT])])
+    # Measured worst of the 16: udacity (100 Hz) 0.4 mm / 0.008 deg, crazyflie (200 Hz)
+    # 0.3 mm / 0.02 deg, x500 (100 Hz) 6.3 mm / 0.14 deg. The x500 is the tight one: at 100 Hz
+    # dt / motor_tau_up_s = 0.8 and RK4's one-step error on the motor lag (exp(-0.8)) is 0.5%,
+    # which feeds thrust and attitude; at 200 Hz its worst is 0.3 mm.
+    assert pos_err.max() < 0.01, f"worst position error {pos_err.max() * 1000:.2f} mm"
+    assert ang_err.max() < 0.5, f"worst attitude error {ang_err.max():.3f} deg"
 
 
 # ---- batching, determinism, purity ------------------------------------------------------------
@@ -495,7 +508,8 @@ def test_ctbr_tracks_body_rate_setpoint(x500, axis):
     p = x500
     setpoint = np.zeros(3)
     setpoint[axis] = 1.0
-    s = hover_state(p, position_enu_m=(0.0, 0.0, 50.0))
+    # high up: 2.5 s of rolling at 1 rad/s turns the thrust sideways and it falls ~30 m
+    s = hover_state(p, position_enu_m=(0.0, 0.0, 100.0))
     cmd = np.array([[p.hover_collective_thrust, *setpoint]])
     s = step(s, cmd, p, "ctbr", n_steps=steps_for(0.5, p.physics_dt_s))
     rates = s[0, S.RATES]
@@ -506,7 +520,8 @@ def test_ctbr_tracks_body_rate_setpoint(x500, axis):
     assert np.all(np.abs(others) < 0.05)  # measured ~1e-15: single-axis spin has no coupling
     # and it settles on the setpoint: the slow mode decays to 0.12 exp(-2.2 t), 0.2% at 2.5 s
     s = step(s, cmd, p, "ctbr", n_steps=steps_for(2.0, p.physics_dt_s))
-    assert s[0, 10 + axis] == pytest.approx(1.0, rel=0.01)
+    assert s[0, S.CRASHED] == 0.0 and s[0, 2] > 10.0
+    assert s[0, S.RATES][axis] == pytest.approx(1.0, rel=0.01)
 
 
 # ---- bad input --------------------------------------------------------------------------------
@@ -526,3 +541,31 @@ def test_bad_input_raises_value_error(x500):
         step(s, c, p, "attitude")
     with pytest.raises(ValueError):
         dynamics.control_level_id("Motors")
+
+
+def test_unknown_control_level_id_raises(x500):
+    # step() also takes the kernel's integer ids (0 motors, 1 ctbr); any other id must be
+    # rejected like an unknown name, not silently run as some control level
+    p = x500
+    s = hover_state(p)
+    c = np.array([[p.hover_collective_thrust, 1.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(step(s, c, p, 1, n_steps=5), step(s, c, p, "ctbr", n_steps=5))
+    for bad in (2, -1, 7):
+        with pytest.raises(ValueError):
+            step(s, c, p, bad)
+
+
+def test_commands_are_clipped_to_the_actuator_range(vehicle):
+    # motor commands beyond [0, 1] saturate at full / zero speed; ctbr thrust beyond [0, 1] too
+    p = vehicle
+    s = hover_state(p)
+    for over, limit in ((1.7, 1.0), (-0.4, 0.0)):
+        np.testing.assert_array_equal(
+            step(s, np.full((1, 4), over), p, "motors", n_steps=5), step(s, np.full((1, 4), limit), p, "motors", n_steps=5)
+        )
+        np.testing.assert_array_equal(
+            step(s, np.array([[over, 0, 0, 0]]), p, "ctbr", n_steps=5), step(s, np.array([[limit, 0, 0, 0]]), p, "ctbr", n_steps=5)
+        )
+    # full ctbr collective with zero rates is full speed on every rotor, as in motors mode
+    full = step(s, np.array([[1.0, 0.0, 0.0, 0.0]]), p, "ctbr", n_steps=5)
+    np.testing.assert_allclose(full, step(s, np.ones((1, 4)), p, "motors", n_steps=5), rtol=1e-12, atol=1e-12)

@@ -158,6 +158,18 @@ def test_bad_vehicle_file_names_file_and_key(tmp_path, case):
     assert_one_line_error(exc_info, path, key)
 
 
+def test_error_names_a_file_whose_path_contains_a_colon(tmp_path):
+    # run folders named by ISO timestamp ("runs/2024-05-01T12:30:00/") are common; the message
+    # must still carry the whole path and the key, formatted "<path>: <key>: ..."
+    folder = tmp_path / "2024-05-01T12:30:00"
+    folder.mkdir()
+    for change, key in (BAD_FILES["zero_mass"], BAD_FILES["wrong_type"]):
+        path = write(folder, _modified(change), "vehicle.yaml")
+        with pytest.raises(ConfigError) as exc_info:
+            load_vehicle(path)
+        assert_one_line_error(exc_info, f"{path}: {key}:")
+
+
 def test_invalid_yaml(tmp_path):
     text = (PRESET_DIR / "x500.yaml").read_text().replace("mass_kg: 2.0", "mass_kg: [2.0")
     path = write(tmp_path, text)
