@@ -8,17 +8,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from arsquad import __version__
-from arsquad.config import ConfigError
+from arsquad.errors import UserError
 
 Verb = Callable[[argparse.Namespace], int]
 
 
-class UsageError(ValueError):
+class UsageError(UserError):
     """A bad command-line argument; printed as one line."""
 
 
@@ -148,6 +149,150 @@ def _print_summary(summary: dict, as_json: bool) -> None:
         print(f"{k:<{width}}  {v:.4g}" if isinstance(v, float) else f"{k:<{width}}  {v}")
 
 
+# ---- train ------------------------------------------------------------------------------------
+def _add_train(sub) -> None:
+    p = sub.add_parser("train", help="train a linear policy with ARS; writes a run folder and policy.yaml")
+    p.add_argument("config", nargs="?", help="a shipped training config name (see --list) or a YAML path")
+    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--out", metavar="DIR", help="run folder (default: runs/<config>-seed<seed>)")
+    p.add_argument("--until-success", action="store_true", help="stop once the evaluation success rate reaches the target")
+    p.add_argument("--resume", metavar="DIR", help="continue an interrupted run folder")
+    p.add_argument("--iterations", type=int, help="override the config's number of iterations")
+    p.add_argument("--target", type=float, metavar="RATE", help="override the evaluation success target (with --until-success)")
+    p.add_argument("--list", action="store_true", help="list the shipped training configs")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from arsquad.ars.config import load_train_config, train_config_names
+    from arsquad.ars.trainer import ProgressBar, Trainer
+
+    if args.list:
+        print("\n".join(train_config_names()))
+        return 0
+    if args.resume:
+        if args.config or args.seed is not None or args.iterations is not None or args.target is not None:
+            raise UsageError("--resume takes the run folder's own config; give no CONFIG, --seed, --iterations or --target")
+        trainer = Trainer.resume(Path(args.resume))
+    else:
+        if not args.config:
+            raise UsageError("give a training CONFIG (or --resume DIR); --list shows the shipped ones")
+        cfg = load_train_config(args.config)
+        if args.seed is not None:
+            cfg = dataclasses.replace(cfg, seed=args.seed)
+        if args.iterations is not None:
+            if args.iterations < 1:
+                raise UsageError("--iterations must be >= 1")
+            cfg = dataclasses.replace(cfg, ars=dataclasses.replace(cfg.ars, iterations=args.iterations))
+        if args.target is not None:
+            cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, success_target=args.target))
+        out = Path(args.out) if args.out else Path("runs") / f"{cfg.name}-seed{cfg.seed}"
+        trainer = Trainer.create(cfg, out)
+    bar = None if args.quiet else ProgressBar(trainer.cfg.ars.iterations)
+    try:
+        result = trainer.run(until_success=args.until_success, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    ev = result.eval_summary
+    print(
+        f"{result.iterations} iterations, {result.timesteps:,} env steps, {result.wall_s:.1f} s; "
+        f"evaluation: success {ev['success_rate']:.2f} over {ev['episodes']} episodes, "
+        f"mean return {ev['mean_return']:.4g}"
+    )
+    print(f"policy: {result.run_dir / 'policy.yaml'}")
+    return 0
+
+
+# ---- eval -------------------------------------------------------------------------------------
+def _add_eval(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a policy file on N episodes in one batch")
+    p.add_argument("policy", help="policy file (policy.yaml)")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
+    p.add_argument("--randomize", action="store_true", help="randomised initial states")
+    p.add_argument("--vehicle", help="vehicle preset or YAML (default: the policy's)")
+    p.add_argument("--task", help="task name or YAML (default: the policy's)")
+    p.add_argument("--duration", type=float, help="episode length in seconds (default: the task's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_eval)
+
+
+def policy_spec(policy, vehicle: str | None, task: str | None, randomize: bool, duration: float | None):
+    """The EpisodeSpec a policy is evaluated in: its own vehicle, task (with the overrides it was
+    trained with) and control rate."""
+    from arsquad.envs.spec import make_spec
+
+    overrides = dict(policy.provenance.get("task_overrides") or {}) if task is None else {}
+    overrides.pop("randomize_init", None)
+    overrides["control_rate_hz"] = policy.control_rate_hz
+    if duration is not None:
+        overrides["runtime_s"] = duration
+    return make_spec(task or policy.task, vehicle or policy.vehicle, policy.control, randomize, **overrides)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from arsquad.ars import evaluate
+    from arsquad.ars.policy import load
+
+    if args.episodes < 1:
+        raise UsageError("--episodes must be >= 1")
+    policy = load(args.policy)
+    spec = policy_spec(policy, args.vehicle, args.task, args.randomize, args.duration)
+    summary = evaluate.evaluate(spec, policy, args.episodes, args.seed).summary()
+    summary = {"policy": args.policy, "task": spec.task.name, "vehicle": spec.params.name,
+               "control": spec.control, "randomize": bool(args.randomize), **summary}  # fmt: skip
+    _print_summary(summary, args.json)
+    return 0
+
+
+# ---- plot -------------------------------------------------------------------------------------
+def _add_plot(sub) -> None:
+    p = sub.add_parser("plot", help="figures of a training run: rewards (Fig. 2), flight (Fig. 3), trajectory (Fig. 8)")
+    p.add_argument("run_dir", help="a run folder written by `arsquad train`")
+    p.add_argument("--out", metavar="DIR", help="where to write the PNG files (default: RUN_DIR/figures)")
+    p.set_defaults(func=cmd_plot)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    import csv
+
+    from arsquad.tasks.trace import load_traces
+    from arsquad.viz import figures
+
+    run = Path(args.run_dir)
+    log = run / "log.csv"
+    if not log.exists():
+        raise UsageError(f"{run}: not a run folder (no log.csv)")
+    out = Path(args.out) if args.out else run / "figures"
+    out.mkdir(parents=True, exist_ok=True)
+    with log.open() as f:
+        rows = list(csv.DictReader(f))
+    name = run.name
+    written = [out / "fig2_rewards.png"]
+    figures.save(figures.training_rewards(rows, f"ARS training · {name}"), written[0])
+    traces = sorted((run / "traces").glob("eval_*.npz"))
+    if traces:
+        episodes = load_traces(traces[-1])
+        best = max(episodes.values(), key=lambda t: t.total_reward)
+        import yaml
+
+        cfg = yaml.safe_load((run / "config.yaml").read_text())
+        from arsquad.tasks.config import load_task
+
+        target = load_task(cfg["task"], **cfg.get("task_overrides", {})).target_position_enu_m
+        written.append(out / "fig3_flight.png")
+        figures.save(figures.flight_summary(best, f"best evaluation episode · {name}"), written[-1])
+        written.append(out / "fig8_trajectory.png")
+        figures.save(figures.trajectory_3d(best, target, f"trajectory · {name}"), written[-1])
+    for w in written:
+        print(w)
+    return 0
+
+
 # ---- main -------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -161,14 +306,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-VERBS = [_add_vehicles, _add_rollout]
+VERBS = [_add_vehicles, _add_rollout, _add_train, _add_eval, _add_plot]
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, UsageError) as exc:
+    except UserError as exc:
         print(f"arsquad {args.verb}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -16,10 +16,12 @@ from typing import Any, TypeVar
 
 import yaml
 
+from arsquad.errors import UserError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A config file or value that cannot be used; the message is one line naming file and key."""
 
 

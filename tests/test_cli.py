@@ -70,3 +70,49 @@ def test_bad_vehicle_file_names_file_and_key(tmp_path):
     bad.write_text(src.read_text().replace("mass_kg: 2.0", "mass_kg: -2.0"))
     p = run("rollout", "--vehicle", str(bad), check=False)
     assert p.returncode == 2 and str(bad) in p.stderr and "mass_kg" in p.stderr
+
+
+def test_train_eval_plot_round(tmp_path):
+    run_dir = tmp_path / "run"
+    p = run("train", "hover-x500-motors", "--iterations", "4", "--seed", "3", "--out", str(run_dir), "--quiet")
+    assert "4 iterations" in p.stdout and (run_dir / "policy.yaml").exists()
+    import yaml
+
+    assert yaml.safe_load((run_dir / "config.yaml").read_text())["seed"] == 3
+    s = json.loads(run("eval", str(run_dir / "policy.yaml"), "--episodes", "5", "--json").stdout)
+    assert s["episodes"] == 5 and s["vehicle"] == "x500" and s["control"] == "motors"
+    for key in ("success_rate", "mean_return", "std_return", "rms_position_error_m", "crashes"):
+        assert key in s
+    table = run("eval", str(run_dir / "policy.yaml"), "--episodes", "3").stdout
+    assert "success_rate" in table
+    out = run("plot", str(run_dir)).stdout.split()
+    names = {Path(o).name for o in out}
+    assert names == {"fig2_rewards.png", "fig3_flight.png", "fig8_trajectory.png"}
+    for o in out:
+        assert Path(o).read_bytes()[:4] == b"\x89PNG" and Path(o).stat().st_size > 10_000
+    # the same folder again is refused; --resume of a finished run changes nothing
+    p = run("train", "hover-x500-motors", "--out", str(run_dir), check=False)
+    assert p.returncode == 2 and "exists" in p.stderr
+    assert run("train", "--resume", str(run_dir), "--quiet").returncode == 0
+
+
+def test_train_lists_shipped_configs():
+    names = run("train", "--list").stdout.split()
+    for n in ("hover-x500-motors", "hover-x500-ctbr", "hover-udacity-motors", "hover-crazyflie-motors",
+              "takeoff-udacity-motors", "paper-hover-udacity", "paper-takeoff-udacity"):
+        assert n in names
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["train"], "give a training CONFIG"),
+        (["train", "no-such-config"], "no such training config"),
+        (["eval", "missing-policy.yaml"], "cannot read"),
+        (["plot", "."], "not a run folder"),
+        (["train", "--resume", "."], "not a run folder"),
+    ],
+)
+def test_train_eval_errors_are_one_line(args, needle):
+    p = run(*args, check=False)
+    assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr

@@ -279,13 +279,14 @@ def _simulate(state, command, level, p, dt, n_steps):
 
 
 _POOL: ThreadPoolExecutor | None = None
+_N_THREADS = min(os.cpu_count() or 1, 8)
 
 
 def _run_kernel(state, command, level, p, dt, n_steps):
     """Run the kernel, split across the machine's cores for large batches."""
     global _POOL
     n = state.shape[0]
-    n_threads = min(os.cpu_count() or 1, 8)
+    n_threads = _N_THREADS
     if n < _PARALLEL_MIN_BATCH or n_threads == 1:
         _simulate(state, command, level, p, dt, n_steps)
         return

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
+
+import numpy as np
 
 from arsquad import config
 from arsquad.config import check
@@ -33,7 +36,10 @@ class TakeoffReward:
     """The paper's takeoff reward TOR, made deterministic: constants instead of random values."""
 
     closing_reward: float = 1.0  # per control step in which the height error shrinks
-    opening_penalty: float = 1.0  # per control step in which it grows (or stays)
+    opening_penalty: float = 1.0  # per control step in which it grows
+    # a change of the height error within +- this (m per control step) is neither: holding at
+    # the target earns nothing from TOR, so creeping towards it forever is not the best policy
+    deadband_m: float = 0.02
     crossing_bonus: float = 100.0  # once, the first time the vehicle reaches the target height
     distance_weight: float = 0.01  # plus eq. (2) scaled: -w * sum|p - target| per step
 
@@ -51,8 +57,9 @@ class TaskConfig:
     # hover reward per control step: "l1" is the paper's eq. (2), -sum|p - target|;
     # "udacity" is the Udacity task's 1 - 0.3 sum|p - target|
     reward: Literal["l1", "udacity"] = "l1"
-    # ending early (crash, out of bounds) also costs the distance term for every remaining step,
-    # as if the vehicle had stayed where it ended: dying early is never a way to stop the penalty
+    # ending early (crash, out of bounds) also costs, for every remaining step, the worst reward
+    # a step inside the bounds can earn (the distance term at the farthest corner of the box):
+    # no episode that ends early beats one that stays in the box to the end
     penalize_early_end: bool = True
     takeoff: TakeoffReward = field(default_factory=TakeoffReward)
     bounds_min_enu_m: Vec3 = (-150.0, -150.0, 0.0)  # leaving the box (or touching z_min) ends it
@@ -88,11 +95,35 @@ class TaskConfig:
         if self.name == "takeoff":
             check(self.takeoff_window_s <= self.runtime_s, "takeoff_window_s", "must be <= runtime_s")
 
-    @property
+    # derived values, computed once (the hot loop reads them every step)
+    @functools.cached_property
     def control_dt_s(self) -> float:
         return 1.0 / self.control_rate_hz
 
-    @property
+    @functools.cached_property
+    def target_enu_m(self) -> np.ndarray:
+        return np.asarray(self.target_position_enu_m, dtype=float)
+
+    @functools.cached_property
+    def bounds_min_enu_arr(self) -> np.ndarray:
+        return np.asarray(self.bounds_min_enu_m, dtype=float)
+
+    @functools.cached_property
+    def bounds_max_enu_arr(self) -> np.ndarray:
+        return np.asarray(self.bounds_max_enu_m, dtype=float)
+
+    @functools.cached_property
+    def takeoff_window_steps(self) -> int:
+        return int(round(self.takeoff_window_s * self.control_rate_hz))
+
+    @functools.cached_property
+    def max_distance_l1_m(self) -> float:
+        """The largest sum|p - target| inside the bounds (at the farthest corner)."""
+        t = self.target_position_enu_m
+        lo, hi = self.bounds_min_enu_m, self.bounds_max_enu_m
+        return float(sum(max(ti - a, b - ti) for ti, a, b in zip(t, lo, hi)))
+
+    @functools.cached_property
     def max_steps(self) -> int:
         """Control steps in a full episode."""
         return int(round(self.runtime_s * self.control_rate_hz))

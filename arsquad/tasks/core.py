@@ -100,7 +100,7 @@ def initial_state_from_noise(task: TaskConfig, params: VehicleParams, noise: np.
 def observation(task: TaskConfig, state: np.ndarray) -> np.ndarray:
     """The policy's input (N, O.SIZE) for states (N, S.SIZE)."""
     obs = np.empty((state.shape[0], O.SIZE), dtype=np.float64)
-    obs[:, O.POS_ERR] = state[:, S.POS] - np.asarray(task.target_position_enu_m)
+    obs[:, O.POS_ERR] = state[:, S.POS] - task.target_enu_m
     obs[:, O.VEL] = state[:, S.VEL]
     obs[:, O.QUAT] = frames.quat_canonical(state[:, S.QUAT])
     obs[:, O.RATES] = state[:, S.RATES]
@@ -123,14 +123,8 @@ def termination(task: TaskConfig, state: np.ndarray) -> tuple[np.ndarray, np.nda
     """(crashed, out_of_bounds), each (N,) bool: either ends the episode as a failure."""
     crashed = state[:, S.CRASHED] > 0.5
     p = state[:, S.POS]
-    lo = np.asarray(task.bounds_min_enu_m)
-    hi = np.asarray(task.bounds_max_enu_m)
-    out = np.any((p <= lo) | (p > hi), axis=1)  # touching the floor of the box counts as out
+    out = ((p <= task.bounds_min_enu_arr) | (p > task.bounds_max_enu_arr)).any(axis=1)  # the floor counts
     return crashed, out
-
-
-def _distance_l1(task: TaskConfig, state: np.ndarray) -> np.ndarray:
-    return np.abs(state[:, S.POS] - np.asarray(task.target_position_enu_m)).sum(axis=1)
 
 
 def step_reward(
@@ -139,37 +133,37 @@ def step_reward(
     """Reward (N,) for the control step that ended in `state`, and the updated memory.
 
     `failed` marks episodes that ended this step by crash or leaving the bounds."""
-    dist = _distance_l1(task, state)
+    err = state[:, S.POS] - task.target_enu_m
+    dist = np.abs(err).sum(axis=1)
+    height_error = np.abs(err[:, 2])
     step = memory.step + 1
-    remaining = np.where(failed, task.max_steps - step, 0)
     if task.name == "hover":
         # eq. (2): R = R - sum|(x, y, z) - (tx, ty, tz)|; Udacity: 1 - 0.3 sum|...|
         weight, offset = (1.0, 0.0) if task.reward == "l1" else (0.3, 1.0)
         reward = offset - weight * dist
-        early = weight * dist
+        worst = offset - weight * task.max_distance_l1_m
         crossed = memory.crossed
     else:
         tor = task.takeoff
-        height_error = np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2])
-        closing = height_error < memory.prev_height_error_m
-        reward = np.where(closing, tor.closing_reward, -tor.opening_penalty)
-        first_cross = (state[:, S.POS][:, 2] >= task.target_position_enu_m[2]) & ~memory.crossed
+        change = height_error - memory.prev_height_error_m
+        reward = np.where(change < -tor.deadband_m, tor.closing_reward, 0.0)
+        reward = reward - np.where(change > tor.deadband_m, tor.opening_penalty, 0.0)
+        first_cross = (err[:, 2] >= 0.0) & ~memory.crossed
         reward = reward + np.where(first_cross, tor.crossing_bonus, 0.0) - tor.distance_weight * dist
-        early = tor.opening_penalty + tor.distance_weight * dist
+        worst = -tor.opening_penalty - tor.distance_weight * task.max_distance_l1_m
         crossed = memory.crossed | first_cross
-    if task.penalize_early_end:
-        reward = reward - remaining * early
+    if task.penalize_early_end and failed.any():
+        # every remaining step costs the worst reward a step inside the bounds can earn
+        remaining = np.where(failed, task.max_steps - step, 0)
+        reward = reward + remaining * min(worst, 0.0)
     # success bookkeeping
-    err2 = np.sum((state[:, S.POS] - np.asarray(task.target_position_enu_m)) ** 2, axis=1)
     second_half = step > task.max_steps // 2
-    height_error = np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2])
-    window_start = task.max_steps - int(round(task.takeoff_window_s * task.control_rate_hz))
-    in_window = step > window_start
+    in_window = step > task.max_steps - task.takeoff_window_steps
     new_memory = Memory(
         step=step,
         prev_height_error_m=height_error,
         crossed=crossed,
-        sq_error_sum_m2=memory.sq_error_sum_m2 + np.where(second_half, err2, 0.0),
+        sq_error_sum_m2=memory.sq_error_sum_m2 + np.where(second_half, np.einsum("ij,ij->i", err, err), 0.0),
         sq_error_count=memory.sq_error_count + second_half,
         window_max_height_error_m=np.where(
             in_window, np.maximum(memory.window_max_height_error_m, height_error), 0.0

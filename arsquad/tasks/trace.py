@@ -34,18 +34,6 @@ class Trace:
     def total_reward(self) -> float:
         return float(np.nansum(self.reward))
 
-    def save(self, path: str | Path) -> None:
-        """Write an .npz atomically (a temporary file renamed into place)."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
-        os.close(fd)
-        np.savez_compressed(tmp, **{f.name: getattr(self, f.name) for f in fields(self)})
-        os.replace(tmp, path)
-
-    @classmethod
-    def load(cls, path: str | Path) -> "Trace":
-        with np.load(path) as data:
-            return cls(**{f.name: data[f.name] for f in fields(cls)})
 
 
 class TraceRecorder:
@@ -66,3 +54,23 @@ class TraceRecorder:
         cols = list(zip(*self._rows)) if self._rows else [[]] * 8
         arrays = [np.asarray(c, dtype=float) for c in cols]
         return Trace(*arrays)
+
+
+def save_traces(path: str | Path, traces: dict[int, Trace]) -> None:
+    """Several traces (by episode index) in one .npz, written atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {f"ep{i}__{f.name}": getattr(t, f.name) for i, t in traces.items() for f in fields(Trace)}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
+    os.close(fd)
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_traces(path: str | Path) -> dict[int, Trace]:
+    with np.load(path) as data:
+        by_episode: dict[int, dict] = {}
+        for key in data.files:
+            ep, name = key.split("__", 1)
+            by_episode.setdefault(int(ep[2:]), {})[name] = data[key]
+    return {i: Trace(**cols) for i, cols in sorted(by_episode.items())}

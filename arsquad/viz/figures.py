@@ -39,3 +39,52 @@ def save(fig: Figure, path) -> None:
     """Write a figure to PNG and release it."""
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def training_rewards(log_rows: list[dict], title: str = "") -> Figure:
+    """The paper's Fig. 2: reward per iteration (mean and min-max spread of the perturbed
+    rollouts, and the evaluation return) and its running sum."""
+    rows = [r for r in log_rows if r.get("reward_mean")]
+    it = np.array([int(r["iteration"]) for r in rows])
+    mean = np.array([float(r["reward_mean"]) for r in rows])
+    std = np.array([float(r["reward_std"]) for r in rows])
+    lo = np.array([float(r["reward_min"]) for r in rows])
+    hi = np.array([float(r["reward_max"]) for r in rows])
+    ev = [(int(r["iteration"]), float(r["eval_return"])) for r in log_rows if r.get("eval_return")]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    ax1.fill_between(it, lo, hi, alpha=0.15, label="min-max of the 2N rollouts")
+    ax1.fill_between(it, mean - std, mean + std, alpha=0.3, label="mean +- std")
+    ax1.plot(it, mean, label="mean reward per iteration")
+    if ev:
+        ax1.plot(*zip(*ev), "o-", ms=3, label="evaluation return")
+    ax1.set_xlabel("iteration")
+    ax1.set_ylabel("episode return")
+    ax1.set_yscale("symlog", linthresh=100)
+    ax1.grid(True, alpha=0.3)
+    ax1.legend(fontsize=8)
+    ax2.plot(it, np.cumsum(mean))
+    ax2.set_xlabel("iteration")
+    ax2.set_ylabel("running sum of mean reward")
+    ax2.grid(True, alpha=0.3)
+    fig.suptitle(title or "ARS training")
+    fig.tight_layout()
+    return fig
+
+
+def trajectory_3d(trace: Trace, target=None, title: str = "") -> Figure:
+    """The paper's Fig. 8: the 3D trajectory of a flight (ENU, metres)."""
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(111, projection="3d")
+    p = trace.position_enu_m
+    ax.plot(p[:, 0], p[:, 1], p[:, 2], label="trajectory")
+    ax.scatter(*p[0], color="green", label="start")
+    ax.scatter(*p[-1], color="red", label="end")
+    if target is not None:
+        ax.scatter(*target, color="black", marker="x", s=60, label="target")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.set_zlabel("z up [m]")
+    ax.legend(fontsize=8)
+    ax.set_title(title or "trajectory")
+    fig.tight_layout()
+    return fig

@@ -27,12 +27,16 @@ def test_hover_reward_is_paper_eq2_and_udacity_variant():
     np.testing.assert_allclose(r, [1 - 0.3 * 3.5, 1.0])
 
 
-def test_early_end_costs_the_distance_for_every_remaining_step():
+def test_early_end_costs_the_worst_step_reward_for_every_remaining_step():
     task = load_task("hover", runtime_s=1.0)  # 50 steps
+    # the farthest corner of the box from (0, 0, 10): 150 + 150 + 290 m
+    assert task.max_distance_l1_m == 590.0
     s = _states([[0, 0, 7.0]])
     mem = core.initial_memory(task, s)  # step 0 -> this is step 1, 49 remain
     r, _ = core.step_reward(task, s, mem, np.array([True]))
-    assert r[0] == pytest.approx(-3.0 - 49 * 3.0)
+    assert r[0] == pytest.approx(-3.0 - 49 * 590.0)
+    # staying put at 3 m for the remaining 49 steps instead would have earned more
+    assert r[0] < -3.0 * 50
     r_off, _ = core.step_reward(load_task("hover", runtime_s=1.0, penalize_early_end=False), s, mem, np.array([True]))
     assert r_off[0] == pytest.approx(-3.0)
 
@@ -53,6 +57,9 @@ def test_takeoff_reward_closing_opening_and_one_crossing_bonus():
     assert r[0] == pytest.approx(tor.closing_reward + tor.crossing_bonus - tor.distance_weight * 0.2)
     r, mem = core.step_reward(task, _states([[0, 0, 150.1]]), mem, np.array([False]))
     assert r[0] == pytest.approx(tor.closing_reward - tor.distance_weight * 0.1)
+    # holding still (a change within the deadband) is neither closing nor opening
+    r, mem = core.step_reward(task, _states([[0, 0, 150.1 - tor.deadband_m / 2]]), mem, np.array([False]))
+    assert r[0] == pytest.approx(-tor.distance_weight * (0.1 - tor.deadband_m / 2))
 
 
 def test_observation_layout():

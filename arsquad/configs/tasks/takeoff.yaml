@@ -9,6 +9,7 @@ penalize_early_end: true
 takeoff:
   closing_reward: 1.0
   opening_penalty: 1.0
+  deadband_m: 0.02
   crossing_bonus: 100.0
   distance_weight: 0.01
 bounds_min_enu_m: [-150.0, -150.0, 0.0]

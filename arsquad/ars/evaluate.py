@@ -1,0 +1,47 @@
+"""Evaluate a policy: N episodes in one batch, the unperturbed policy, statistics untouched."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from arsquad.ars.policy import Policy, act
+from arsquad.tasks import episode, rollout
+from arsquad.tasks.episode import EpisodeSpec
+from arsquad.tasks.rollout import RolloutResult
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    result: RolloutResult
+    best: int  # index of the episode with the highest return
+
+    def summary(self) -> dict:
+        r = self.result
+        return {
+            "episodes": int(len(r.returns)),
+            "success_rate": float(np.mean(r.success)),
+            "mean_return": float(np.mean(r.returns)),
+            "std_return": float(np.std(r.returns)),
+            "rms_position_error_m": float(np.nanmean(r.rms_error_second_half_m)) if np.any(np.isfinite(r.rms_error_second_half_m)) else float("nan"),
+            "final_position_error_m": float(np.mean(r.final_position_error_m)),
+            "crashes": int(np.sum(r.crashed)),
+            "out_of_bounds": int(np.sum(r.out_of_bounds & ~r.crashed)),
+            "mean_steps": float(np.mean(r.steps)),
+        }
+
+
+def evaluate(spec: EpisodeSpec, policy: Policy, episodes: int, seed: int, record: int = 0) -> Evaluation:
+    """Run `episodes` episodes from starts drawn with `seed` (randomised if the task says so);
+    record the first `record` episodes and the best one with the tracer."""
+    eps, obs = episode.reset(spec, np.random.default_rng(seed), episodes)
+    first = rollout.rollout(spec, lambda o, idx: act(policy, o), eps, obs, record=tuple(range(min(record, episodes))))
+    best = int(np.argmax(first.returns))
+    if record and best not in first.traces:
+        # replay the best episode to record it: the rollout is deterministic given its start
+        replay = rollout.rollout(spec, lambda o, idx: act(policy, o), eps.take([best]), obs[[best]], record=(0,))
+        traces = dict(first.traces)
+        traces[best] = replay.traces[0]
+        first = RolloutResult(**{**first.__dict__, "traces": traces})
+    return Evaluation(first, best)
