@@ -75,6 +75,7 @@ def _add_rollout(sub) -> None:
     p.add_argument("--randomize", action="store_true", help="randomise the initial state")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial-state randomisation")
     p.add_argument("--plot", metavar="PNG", help="write the flight-summary figure (paper Fig. 3)")
+    p.add_argument("--rrd", metavar="FILE", help="write a Rerun recording of the flight")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_rollout)
 
@@ -136,8 +137,18 @@ def cmd_rollout(args: argparse.Namespace) -> int:
             args.plot,
         )
         summary["plot"] = args.plot
+    if args.rrd:
+        summary["rrd"] = _save_rrd(args.rrd, result.traces[0], spec)
     _print_summary(summary, args.json)
     return 0
+
+
+def _save_rrd(path: str, trace, spec) -> str:
+    """Write a pure-sim flight as a Rerun recording (the layout of arsquad.viz.recording)."""
+    from arsquad.viz.recording import save_recording
+
+    save_recording(path, trace, spec.params, spec.control, spec.task.target_position_enu_m)
+    return str(path)
 
 
 def _print_summary(summary: dict, as_json: bool) -> None:
@@ -217,21 +228,9 @@ def _add_eval(sub) -> None:
     p.add_argument("--vehicle", help="vehicle preset or YAML (default: the policy's)")
     p.add_argument("--task", help="task name or YAML (default: the policy's)")
     p.add_argument("--duration", type=float, help="episode length in seconds (default: the task's)")
+    p.add_argument("--rrd", metavar="FILE", help="write a Rerun recording of the first episode")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_eval)
-
-
-def policy_spec(policy, vehicle: str | None, task: str | None, randomize: bool, duration: float | None):
-    """The EpisodeSpec a policy is evaluated in: its own vehicle, task (with the overrides it was
-    trained with) and control rate."""
-    from arsquad.envs.spec import make_spec
-
-    overrides = dict(policy.provenance.get("task_overrides") or {}) if task is None else {}
-    overrides.pop("randomize_init", None)
-    overrides["control_rate_hz"] = policy.control_rate_hz
-    if duration is not None:
-        overrides["runtime_s"] = duration
-    return make_spec(task or policy.task, vehicle or policy.vehicle, policy.control, randomize, **overrides)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -241,10 +240,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise UsageError("--episodes must be >= 1")
     policy = load(args.policy)
-    spec = policy_spec(policy, args.vehicle, args.task, args.randomize, args.duration)
-    summary = evaluate.evaluate(spec, policy, args.episodes, args.seed).summary()
+    spec = evaluate.policy_spec(policy, args.vehicle, args.task, args.randomize, args.duration)
+    ev = evaluate.evaluate(spec, policy, args.episodes, args.seed, record=1 if args.rrd else 0)
     summary = {"policy": args.policy, "task": spec.task.name, "vehicle": spec.params.name,
-               "control": spec.control, "randomize": bool(args.randomize), **summary}  # fmt: skip
+               "control": spec.control, "randomize": bool(args.randomize), **ev.summary()}  # fmt: skip
+    if args.rrd:
+        summary["rrd"] = _save_rrd(args.rrd, ev.result.traces[0], spec)
     _print_summary(summary, args.json)
     return 0
 
@@ -293,6 +294,33 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- view -------------------------------------------------------------------------------------
+def _add_view(sub) -> None:
+    p = sub.add_parser("view", help="open a Rerun recording (.rrd) in the bundled Rerun viewer")
+    p.add_argument("file", help="a recording written with --rrd")
+    p.add_argument("--web", action="store_true", help="serve the web viewer instead of a native window")
+    p.set_defaults(func=cmd_view)
+
+
+def viewer_command(path: str, web: bool = False) -> list[str]:
+    """The bundled viewer's command line; it listens on loopback only."""
+    import shutil
+
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    cmd = [exe, "--bind", "127.0.0.1"]
+    if web:
+        cmd.append("--web-viewer")
+    return cmd + [path]
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    import subprocess
+
+    if not Path(args.file).is_file():
+        raise UsageError(f"{args.file}: no such recording")
+    return subprocess.call(viewer_command(args.file, args.web))
+
+
 # ---- main -------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -306,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-VERBS = [_add_vehicles, _add_rollout, _add_train, _add_eval, _add_plot]
+VERBS = [_add_vehicles, _add_rollout, _add_train, _add_eval, _add_plot, _add_view]
 
 
 def main(argv: list[str] | None = None) -> int:

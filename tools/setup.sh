@@ -14,8 +14,11 @@ fi
 STAMP="$VENV/.arsquad-installed"
 WANT="$(cat "$ROOT/pyproject.toml" | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
-    "$VENV/bin/python" -m pip install --quiet --upgrade pip
-    "$VENV/bin/python" -m pip install --quiet -e "$ROOT[dev]"
+    echo "setting up $VENV (log: $VENV/install.log) ..." >&2
+    {
+        "$VENV/bin/python" -m pip install --upgrade pip &&
+        "$VENV/bin/python" -m pip install -e "$ROOT[dev]"
+    } > "$VENV/install.log" 2>&1 || { tail -n 30 "$VENV/install.log" >&2; exit 1; }
     "$VENV/bin/rerun" analytics disable >/dev/null 2>&1 || true
     echo "$WANT" > "$STAMP"
 fi

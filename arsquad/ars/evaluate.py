@@ -7,9 +7,28 @@ from dataclasses import dataclass
 import numpy as np
 
 from arsquad.ars.policy import Policy, act
+from arsquad.sim.vehicle import load_vehicle
 from arsquad.tasks import episode, rollout
+from arsquad.tasks.config import load_task
 from arsquad.tasks.episode import EpisodeSpec
 from arsquad.tasks.rollout import RolloutResult
+
+
+def policy_spec(
+    policy: Policy,
+    vehicle: str | None = None,
+    task: str | None = None,
+    randomize: bool = False,
+    duration_s: float | None = None,
+) -> EpisodeSpec:
+    """The environment a policy flies in: its own vehicle, task (with the overrides it was trained
+    with, from its provenance), control level and control rate; each may be overridden."""
+    overrides = dict(policy.provenance.get("task_overrides") or {}) if task is None else {}
+    overrides["randomize_init"] = bool(randomize)
+    overrides["control_rate_hz"] = policy.control_rate_hz
+    if duration_s is not None:
+        overrides["runtime_s"] = duration_s
+    return EpisodeSpec(load_vehicle(vehicle or policy.vehicle), load_task(task or policy.task, **overrides), policy.control)
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,10 @@ class TakeoffReward:
     deadband_m: float = 0.02
     crossing_bonus: float = 100.0  # once, the first time the vehicle reaches the target height
     distance_weight: float = 0.01  # plus eq. (2) scaled: -w * sum|p - target| per step
+    # ours, not the paper's (0 there): per step within hold_radius_m of the target height, so
+    # that holding the target, which the success criterion asks for, pays more than circling it
+    hold_bonus: float = 0.0
+    hold_radius_m: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -150,6 +150,7 @@ def step_reward(
         reward = reward - np.where(change > tor.deadband_m, tor.opening_penalty, 0.0)
         first_cross = (err[:, 2] >= 0.0) & ~memory.crossed
         reward = reward + np.where(first_cross, tor.crossing_bonus, 0.0) - tor.distance_weight * dist
+        reward = reward + np.where(height_error <= tor.hold_radius_m, tor.hold_bonus, 0.0)
         worst = -tor.opening_penalty - tor.distance_weight * task.max_distance_l1_m
         crossed = memory.crossed | first_cross
     if task.penalize_early_end and failed.any():

@@ -57,7 +57,11 @@ def test_takeoff_reward_closing_opening_and_one_crossing_bonus():
     assert r[0] == pytest.approx(tor.closing_reward + tor.crossing_bonus - tor.distance_weight * 0.2)
     r, mem = core.step_reward(task, _states([[0, 0, 150.1]]), mem, np.array([False]))
     assert r[0] == pytest.approx(tor.closing_reward - tor.distance_weight * 0.1)
-    # holding still (a change within the deadband) is neither closing nor opening
+    # holding still (a change within the deadband) is neither closing nor opening; the hold
+    # bonus (0 in the paper's task) pays per step within hold_radius_m
+    held = load_task("takeoff", takeoff={"hold_bonus": 2.0, "crossing_bonus": 0.0})
+    r_held, _ = core.step_reward(held, _states([[0, 0, 150.5]]), core.initial_memory(held, _states([[0, 0, 150.5]])), np.array([False]))
+    assert r_held[0] == pytest.approx(2.0 - held.takeoff.distance_weight * 0.5)
     r, mem = core.step_reward(task, _states([[0, 0, 150.1 - tor.deadband_m / 2]]), mem, np.array([False]))
     assert r[0] == pytest.approx(-tor.distance_weight * (0.1 - tor.deadband_m / 2))
 

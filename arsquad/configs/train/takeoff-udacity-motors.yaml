@@ -14,6 +14,7 @@ task_overrides:
     opening_penalty: 0.1
     crossing_bonus: 10.0
     distance_weight: 0.05
+    hold_bonus: 0.5
 seed: 0
 ars:
   variant: V2-t

@@ -1,0 +1,153 @@
+"""Rerun recordings of flights, pure-sim and MAVLink alike: one layout, sent in columns.
+
+Timeline `sim_time` (a duration, seconds). Entity paths (fixed):
+  world/vehicle            Transform3D per step (ENU translation, body FLU -> ENU quaternion)
+  world/vehicle/airframe   the quadcopter's arms and rotors (static, from the vehicle file)
+  world/trajectory         the flown path;  world/target: the task's target point
+  position_enu_m, velocity_enu_m_s, euler_deg, body_rates_flu_rad_s   time series (3 each)
+  rotor_command            each rotor's command in [0, 1] (motors: the action; ctbr: the
+                           speed the rotor ran at over its maximum)
+  rotor_speed_rad_s        each rotor's speed;  reward: the shared task reward per step
+  events                   text log: mode changes, arming, safety trips
+A default blueprint puts the 3D view beside the time series.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from arsquad.sim import frames
+from arsquad.sim.control import ACTION_NAMES
+from arsquad.sim.vehicle import VehicleParams
+from arsquad.tasks.trace import Trace
+
+TIMELINE = "sim_time"
+SERIES = {
+    "position_enu_m": ("x", "y", "z"),
+    "velocity_enu_m_s": ("vx", "vy", "vz"),
+    "euler_deg": ("roll", "pitch", "yaw"),
+    "body_rates_flu_rad_s": ("p", "q", "r"),
+    "rotor_command": ("rotor 0", "rotor 1", "rotor 2", "rotor 3"),
+    "rotor_speed_rad_s": ("rotor 0", "rotor 1", "rotor 2", "rotor 3"),
+}
+
+
+@dataclass(frozen=True)
+class Event:
+    time_s: float
+    text: str
+    level: str = "INFO"  # rerun TextLog levels: TRACE, DEBUG, INFO, WARN, ERROR, CRITICAL
+
+
+def series(trace: Trace, params: VehicleParams, control: str) -> dict[str, np.ndarray]:
+    """The per-step arrays of the recording layout, from a trace (pure: tested directly)."""
+    rotor_command = trace.rotor_speeds_rad_s / params.max_rotor_speed_rad_s
+    if control == "motors":
+        # the commanded fraction of max rotor speed: (a + 1) / 2; row 0 (no action yet) keeps
+        # the speed the rotors start at
+        commanded = (np.clip(trace.action, -1, 1) + 1) / 2
+        rotor_command = np.where(np.isnan(commanded), rotor_command, commanded)
+    return {
+        "position_enu_m": trace.position_enu_m,
+        "velocity_enu_m_s": trace.velocity_enu_m_s,
+        "euler_deg": np.degrees(frames.euler_from_quat(trace.quaternion_wxyz)),
+        "body_rates_flu_rad_s": trace.body_rates_flu_rad_s,
+        "rotor_command": rotor_command,
+        "rotor_speed_rad_s": trace.rotor_speeds_rad_s,
+    }
+
+
+def blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="3D (ENU)"),
+                rrb.TextLogView(origin="events", name="events"),
+                row_shares=[4, 1],
+            ),
+            rrb.Grid(
+                *[rrb.TimeSeriesView(origin=name, name=name) for name in SERIES],
+                rrb.TimeSeriesView(origin="reward", name="reward"),
+            ),
+            column_shares=[3, 4],
+        ),
+        collapse_panels=True,
+    )
+
+
+def _airframe(params: VehicleParams) -> tuple[list, np.ndarray, float]:
+    xy = np.asarray(params.rotor_positions_flu_m)
+    arms = [[[0.0, 0.0, 0.0], [x, y, 0.0]] for x, y in xy]
+    arm = float(np.max(np.linalg.norm(xy, axis=1)))
+    nose = [[0.0, 0.0, 0.0], [arm * 0.6, 0.0, 0.0]]  # marks the body x axis (forward)
+    return arms + [nose], np.column_stack([xy, np.zeros(4)]), arm
+
+
+def record(
+    rec: rr.RecordingStream,
+    trace: Trace,
+    params: VehicleParams,
+    control: str,
+    target_enu_m: Iterable[float] | None = None,
+    events: Iterable[Event] = (),
+) -> None:
+    """Send a whole flight to a recording stream, a few columnar calls (no per-step logging)."""
+    rec.send_blueprint(blueprint())
+    strips, rotors, arm = _airframe(params)
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log("world/vehicle/airframe", rr.LineStrips3D(strips, radii=arm * 0.03), static=True)
+    rec.log("world/vehicle/rotors", rr.Points3D(rotors, radii=arm * 0.25, colors=[200, 80, 40]), static=True)
+    if target_enu_m is not None:
+        rec.log("world/target", rr.Points3D([list(target_enu_m)], radii=0.1, colors=[40, 200, 40]), static=True)
+    names = ACTION_NAMES.get(control, ())
+    for path, labels in SERIES.items():
+        rec.log(path, rr.SeriesLines(names=list(labels)), static=True)
+    rec.log("reward", rr.SeriesLines(names=["reward"]), static=True)
+    if len(trace) == 0:
+        return
+    times = [rr.TimeColumn(TIMELINE, duration=trace.time_s)]
+    q_xyzw = trace.quaternion_wxyz[:, [1, 2, 3, 0]]
+    rec.send_columns(
+        "world/vehicle", indexes=times,
+        columns=rr.Transform3D.columns(translation=trace.position_enu_m, quaternion=q_xyzw),
+    )  # fmt: skip
+    for path, values in series(trace, params, control).items():
+        rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=values))
+    ok = np.isfinite(trace.reward)
+    if ok.any():
+        rec.send_columns(
+            "reward", indexes=[rr.TimeColumn(TIMELINE, duration=trace.time_s[ok])],
+            columns=rr.Scalars.columns(scalars=trace.reward[ok]),
+        )  # fmt: skip
+    rec.log("world/trajectory", rr.LineStrips3D([trace.position_enu_m], radii=arm * 0.02), static=True)
+    for e in events:
+        rec.set_time(TIMELINE, duration=e.time_s)
+        rec.log("events", rr.TextLog(e.text, level=e.level))
+    if names:
+        rec.log("events", rr.TextLog(f"control level {control}: actions {', '.join(names)}"), static=True)
+
+
+def save_recording(
+    path: str | Path,
+    trace: Trace,
+    params: VehicleParams,
+    control: str,
+    target_enu_m=None,
+    events: Iterable[Event] = (),
+    application_id: str = "arsquad",
+) -> Path:
+    """Write a flight to an .rrd file (footer included: the stream is disconnected)."""
+    path = Path(path)
+    rec = rr.RecordingStream(application_id)
+    rec.save(str(path))
+    try:
+        record(rec, trace, params, control, target_enu_m, events)
+    finally:
+        rec.disconnect()
+    return path

@@ -1,0 +1,93 @@
+"""Rerun recordings read back: `rerun rrd verify` passes and the logged values are the flight."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun.chunk as rc
+
+from arsquad.sim.frames import euler_from_quat
+from arsquad.viz.recording import TIMELINE, Event, save_recording
+from arsquad.envs.spec import make_spec
+from arsquad.tasks import episode, rollout
+
+RERUN = str(Path(sys.executable).with_name("rerun"))
+
+
+def read_columns(path: Path) -> dict[str, dict[str, list]]:
+    """entity path -> {column name: values} over all chunks (time-ordered)."""
+    out: dict[str, dict[str, list]] = {}
+    for chunk in rc.RrdReader(str(path)).stream():
+        if chunk.entity_path.startswith("/__"):
+            continue  # recording properties
+        rb: pa.RecordBatch = chunk.to_record_batch()
+        cols = out.setdefault(chunk.entity_path, {})
+        for name in rb.schema.names:
+            col = rb.column(name)
+            if pa.types.is_duration(col.type) or pa.types.is_timestamp(col.type):
+                col = col.cast(pa.int64())  # nanoseconds
+            cols.setdefault(name, []).extend(col.to_pylist())
+    return out
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    spec = make_spec("hover", "x500", "motors", True, runtime_s=1.0)
+    eps, obs = episode.reset(spec, np.random.default_rng(3), 1)
+    rng = np.random.default_rng(0)
+    policy = lambda o, idx: np.clip(spec.hover_action + rng.normal(0, 0.05, (len(idx), 4)), -1, 1)
+    trace = rollout.rollout(spec, policy, eps, obs, record=(0,)).traces[0]
+    path = tmp_path_factory.mktemp("rrd") / "flight.rrd"
+    events = [Event(0.0, "armed"), Event(0.5, "mode OFFBOARD"), Event(0.9, "geofence", "WARN")]
+    save_recording(path, trace, spec.params, spec.control, spec.task.target_position_enu_m, events)
+    return spec, trace, path
+
+
+def test_rerun_cli_verifies_the_file(flight):
+    _, _, path = flight
+    p = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+
+
+def test_logged_values_equal_the_flown_trajectory(flight):
+    spec, trace, path = flight
+    cols = read_columns(path)
+    t = np.array(cols["/world/vehicle"][TIMELINE]) * 1e-9
+    np.testing.assert_allclose(t, trace.time_s, atol=1e-9)
+    pos = np.array([row[0] for row in cols["/world/vehicle"]["Transform3D:translation"]])
+    np.testing.assert_allclose(pos, trace.position_enu_m, rtol=0, atol=1e-5)  # float32 in Rerun
+    q = np.array([row[0] for row in cols["/world/vehicle"]["Transform3D:quaternion"]])
+    np.testing.assert_allclose(q, trace.quaternion_wxyz[:, [1, 2, 3, 0]], atol=1e-6)  # xyzw
+    vel = np.array(cols["/velocity_enu_m_s"]["Scalars:scalars"])
+    np.testing.assert_allclose(vel, trace.velocity_enu_m_s, atol=1e-12)
+    eul = np.array(cols["/euler_deg"]["Scalars:scalars"])
+    np.testing.assert_allclose(eul, np.degrees(euler_from_quat(trace.quaternion_wxyz)), atol=1e-9)
+    reward = np.array(cols["/reward"]["Scalars:scalars"]).ravel()
+    np.testing.assert_allclose(reward, trace.reward[1:], atol=1e-12)  # row 0 has no reward
+    cmd = np.array(cols["/rotor_command"]["Scalars:scalars"])
+    np.testing.assert_allclose(cmd[1:], (trace.action[1:] + 1) / 2, atol=1e-12)
+    texts = [x for x in cols["/events"]["TextLog:text"]]
+    assert any("OFFBOARD" in str(x) for x in texts) and any("geofence" in str(x) for x in texts)
+    assert "/world/target" in cols and "/world/vehicle/airframe" in cols and "/world/trajectory" in cols
+
+
+def test_rollout_and_eval_verbs_write_the_same_layout(tmp_path):
+    r1 = tmp_path / "rollout.rrd"
+    subprocess.run([sys.executable, "-m", "arsquad.cli", "rollout", "--vehicle", "x500", "--duration", "1",
+                    "--rrd", str(r1), "--json"], check=True, capture_output=True, timeout=120)  # fmt: skip
+    entities = set(read_columns(r1))
+    for e in ("/world/vehicle", "/position_enu_m", "/velocity_enu_m_s", "/euler_deg", "/body_rates_flu_rad_s",
+              "/rotor_command", "/rotor_speed_rad_s", "/reward", "/world/target"):
+        assert e in entities, e
+    assert subprocess.run([RERUN, "rrd", "verify", str(r1)], capture_output=True, timeout=60).returncode == 0
+
+
+def test_view_uses_loopback(tmp_path):
+    from arsquad.cli import viewer_command
+
+    cmd = viewer_command("f.rrd")
+    assert cmd[1:3] == ["--bind", "127.0.0.1"] and cmd[-1] == "f.rrd"

@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Retrain the shipped policies in policies/ (each command is also in policies/README.md).
+# Usage: bash tools/train_policies.sh [name ...]   (default: all of them)
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
+cd "$ROOT"
+names=("$@")
+[ ${#names[@]} -gt 0 ] || names=(hover-udacity-motors hover-x500-motors hover-x500-ctbr hover-crazyflie-motors takeoff-udacity-motors)
+for name in "${names[@]}"; do
+    rm -rf "runs/$name"
+    arsquad train "$name" --until-success --target 0.98 --out "runs/$name" --quiet
+    cp "runs/$name/policy.yaml" "policies/$name.yaml"
+done
