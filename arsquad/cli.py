@@ -259,38 +259,13 @@ def _add_plot(sub) -> None:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    import csv
-
-    from arsquad.tasks.trace import load_traces
+    from arsquad.ars.trainer import load_run
     from arsquad.viz import figures
 
-    run = Path(args.run_dir)
-    log = run / "log.csv"
-    if not log.exists():
-        raise UsageError(f"{run}: not a run folder (no log.csv)")
-    out = Path(args.out) if args.out else run / "figures"
-    out.mkdir(parents=True, exist_ok=True)
-    with log.open() as f:
-        rows = list(csv.DictReader(f))
-    name = run.name
-    written = [out / "fig2_rewards.png"]
-    figures.save(figures.training_rewards(rows, f"ARS training · {name}"), written[0])
-    traces = sorted((run / "traces").glob("eval_*.npz"))
-    if traces:
-        episodes = load_traces(traces[-1])
-        best = max(episodes.values(), key=lambda t: t.total_reward)
-        import yaml
-
-        cfg = yaml.safe_load((run / "config.yaml").read_text())
-        from arsquad.tasks.config import load_task
-
-        target = load_task(cfg["task"], **cfg.get("task_overrides", {})).target_position_enu_m
-        written.append(out / "fig3_flight.png")
-        figures.save(figures.flight_summary(best, f"best evaluation episode · {name}"), written[-1])
-        written.append(out / "fig8_trajectory.png")
-        figures.save(figures.trajectory_3d(best, target, f"trajectory · {name}"), written[-1])
-    for w in written:
-        print(w)
+    run = load_run(Path(args.run_dir))
+    out = Path(args.out) if args.out else run.run_dir / "figures"
+    for path in figures.run_figures(run, out):
+        print(path)
     return 0
 
 

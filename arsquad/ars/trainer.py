@@ -255,6 +255,33 @@ class Trainer:
         return {k: row.get(k, "") for k in LOG_COLUMNS}
 
 
+@dataclass(frozen=True)
+class RunRecord:
+    """What a run folder holds, read back: config, log rows, the last evaluation's traces."""
+
+    run_dir: Path
+    cfg: TrainConfig
+    rows: list[dict]
+    last_eval_traces: dict  # episode index -> Trace
+    target_enu_m: tuple[float, float, float]
+
+
+def load_run(run_dir: Path) -> RunRecord:
+    """Read a run folder written by Trainer (for figures and reports)."""
+    from arsquad.tasks.trace import load_traces
+
+    run_dir = Path(run_dir)
+    log = run_dir / "log.csv"
+    if not log.exists() or not (run_dir / "config.yaml").exists():
+        raise RunError(f"{run_dir}: not a run folder (no log.csv or config.yaml)")
+    cfg = config.load(TrainConfig, run_dir / "config.yaml")
+    with log.open() as f:
+        rows = list(csv.DictReader(f))
+    trace_files = sorted((run_dir / "traces").glob("eval_*.npz"))
+    traces = load_traces(trace_files[-1]) if trace_files else {}
+    return RunRecord(run_dir, cfg, rows, traces, build_spec(cfg).task.target_position_enu_m)
+
+
 class ProgressBar:
     """One status line on a terminal (redrawn), or a line per evaluation elsewhere."""
 

@@ -88,3 +88,22 @@ def trajectory_3d(trace: Trace, target=None, title: str = "") -> Figure:
     ax.set_title(title or "trajectory")
     fig.tight_layout()
     return fig
+
+
+def run_figures(run, out) -> list:
+    """Fig. 2 of a training run, and Fig. 3 / Fig. 8 of its best final evaluation episode, as
+    PNG files in `out`; `run` is an arsquad.ars.trainer.RunRecord. Returns the paths."""
+    from pathlib import Path
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = run.run_dir.name
+    written = [out / "fig2_rewards.png"]
+    save(training_rewards(run.rows, f"ARS training · {name}"), written[0])
+    if run.last_eval_traces:
+        best = max(run.last_eval_traces.values(), key=lambda t: t.total_reward)
+        written.append(out / "fig3_flight.png")
+        save(flight_summary(best, f"best evaluation episode · {name}"), written[-1])
+        written.append(out / "fig8_trajectory.png")
+        save(trajectory_3d(best, run.target_enu_m, f"trajectory · {name}"), written[-1])
+    return written

@@ -8,7 +8,7 @@ randomize_init: true
 # distance term, the best policy creeps up so as to be closing on every step until the end; a
 # stronger distance term makes arriving early and holding the target pay
 task_overrides:
-  runtime_s: 10.0
+  runtime_s: 20.0
   takeoff:
     closing_reward: 0.1
     opening_penalty: 0.1
