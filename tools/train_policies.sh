@@ -8,6 +8,6 @@ names=("$@")
 [ ${#names[@]} -gt 0 ] || names=(hover-udacity-motors hover-x500-motors hover-x500-ctbr hover-crazyflie-motors takeoff-udacity-motors)
 for name in "${names[@]}"; do
     rm -rf "runs/$name"
-    arsquad train "$name" --until-success --target 0.98 --out "runs/$name" --quiet
+    arsquad train "$name" --until-success --target 1.0 --out "runs/$name" --quiet
     cp "runs/$name/policy.yaml" "policies/$name.yaml"
 done

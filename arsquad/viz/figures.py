@@ -53,7 +53,8 @@ def training_rewards(log_rows: list[dict], title: str = "") -> Figure:
     ev = [(int(r["iteration"]), float(r["eval_return"])) for r in log_rows if r.get("eval_return")]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
     ax1.fill_between(it, lo, hi, alpha=0.15, label="min-max of the 2N rollouts")
-    ax1.fill_between(it, mean - std, mean + std, alpha=0.3, label="mean +- std")
+    ax1.fill_between(it, np.maximum(mean - std, lo), np.minimum(mean + std, hi), alpha=0.3,
+                     label="mean +- std (within min-max)")  # fmt: skip
     ax1.plot(it, mean, label="mean reward per iteration")
     if ev:
         ax1.plot(*zip(*ev), "o-", ms=3, label="evaluation return")
