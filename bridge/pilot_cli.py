@@ -1,0 +1,100 @@
+"""`arsquad fly POLICY --connect URL`: the pilot's command line (thin: parse, load, fly, report)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+
+from arsquad.errors import UserError
+
+
+class FlyError(UserError):
+    pass
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("fly", help="fly a policy file through MAVLink (arsquad sim or PX4 SITL)")
+    p.add_argument("policy", help="policy file (policy.yaml)")
+    p.add_argument("--connect", default=None, metavar="URL",
+                   help="pymavlink string or MAVSDK-style URL (default udpin://127.0.0.1:14540, where PX4 SITL sends)")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds under the policy (default 10)")
+    p.add_argument("--on-trip", choices=("hold", "land"), default="hold", help="mode after a safety trip")
+    p.add_argument("--no-land", action="store_true", help="stay in hold after the flight instead of landing")
+    p.add_argument("--max-tilt", type=float, default=60.0, help="tilt limit in degrees")
+    p.add_argument("--max-speed", type=float, default=15.0, help="speed limit in m/s")
+    p.add_argument("--geofence", type=float, default=50.0, help="half-width in m of the horizontal fence box")
+    p.add_argument("--vehicle", help="vehicle whose action mapping the policy uses (default: the policy's)")
+    p.add_argument("--rrd", metavar="FILE", help="write a Rerun recording of the flight")
+    p.add_argument("--plot", metavar="PNG", help="write the flight-summary figure (paper Fig. 3)")
+    p.add_argument("--connect-viewer", metavar="URL", nargs="?", const="rerun+http://127.0.0.1:9876/proxy",
+                   help="stream the recording to a running Rerun viewer")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=cmd_fly)
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    from arsquad.ars.evaluate import policy_spec
+    from arsquad.ars.policy import load
+    from bridge.pilot import DEFAULT_CONNECT, Pilot, PilotConfig, PilotError, SafetyLimits
+
+    policy = load(args.policy)
+    if args.duration <= 0:
+        raise FlyError("--duration must be > 0")
+    spec = policy_spec(policy, vehicle=args.vehicle, duration_s=args.duration)
+    fence = args.geofence
+    limits = SafetyLimits(
+        geofence_min_enu_m=(-fence, -fence, 0.5), geofence_max_enu_m=(fence, fence, spec.task.bounds_max_enu_m[2]),
+        max_tilt_deg=args.max_tilt, max_speed_m_s=args.max_speed, on_trip=args.on_trip,
+    )  # fmt: skip
+    config = PilotConfig(connect=args.connect or DEFAULT_CONNECT, duration_s=args.duration, limits=limits,
+                         land_after=not args.no_land)  # fmt: skip
+    log = (lambda text: print(text, file=sys.stderr)) if args.json else print
+    pilot = Pilot(policy, spec.params, spec.task, config, log=log)
+    try:
+        result = pilot.fly()
+    except PilotError as exc:
+        raise FlyError(str(exc)) from None
+    summary = result.summary(spec.task.target_position_enu_m)
+    if args.rrd or args.connect_viewer:
+        from arsquad.viz.recording import Event, record, save_recording
+
+        events = [Event(t, text, level) for t, text, level in result.events]
+        if args.rrd:
+            save_recording(args.rrd, result.trace, spec.params, policy.control, spec.task.target_position_enu_m, events)
+            summary["rrd"] = args.rrd
+        if args.connect_viewer:
+            import rerun as rr
+
+            rec = rr.RecordingStream("arsquad")
+            rec.connect_grpc(args.connect_viewer)
+            record(rec, result.trace, spec.params, policy.control, spec.task.target_position_enu_m, events)
+            rec.disconnect()
+    if args.plot:
+        from arsquad.viz import figures
+
+        figures.save(figures.flight_summary(result.trace, f"MAVLink flight · {args.policy}"), args.plot)
+        summary["plot"] = args.plot
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for k, v in summary.items():
+            print(f"{k:<22} {v:.4g}" if isinstance(v, float) else f"{k:<22} {v}")
+    return 0 if result.reason in ("duration", "interrupted") else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bridge.pilot_cli")
+    sub = parser.add_subparsers(dest="verb", required=True)
+    add_parser(sub)
+    args = parser.parse_args(["fly", *(argv if argv is not None else sys.argv[1:])])
+    try:
+        return args.func(args)
+    except UserError as exc:
+        print(f"arsquad fly: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
