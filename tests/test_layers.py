@@ -16,6 +16,9 @@ CASES = [
     ("arsquad.tasks.rollout", ["arsquad.envs", "arsquad.ars", "arsquad.viz", "rerun", "matplotlib", "pymavlink"]),
     ("arsquad.envs.vector", ["arsquad.ars", "arsquad.viz", "rerun", "matplotlib", "pymavlink"]),
     ("arsquad.cli", ["arsquad.viz", "rerun", "matplotlib", "pymavlink", "arsquad.envs", "numba"]),
+    # bridge: sim, tasks and the policy module only; never the envs, the trainer or viz
+    ("bridge.pilot", ["arsquad.envs", "arsquad.ars.trainer", "arsquad.ars.backend", "arsquad.viz", "rerun", "matplotlib"]),
+    ("bridge.server", ["arsquad.envs", "arsquad.ars", "arsquad.viz", "rerun", "matplotlib"]),
 ]
 
 

@@ -1,0 +1,142 @@
+"""The pilot against `arsquad sim` over real UDP sockets: lockstep equals pure sim, real time
+succeeds, safety trips hand back, a lost link is detected. Every wait is bounded."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from arsquad.ars.policy import act, load
+from arsquad.sim.dynamics import make_state
+from arsquad.sim.vehicle import load_vehicle
+from arsquad.tasks import episode, rollout
+from arsquad.tasks.config import load_task
+from bridge.pilot import Pilot, PilotConfig, PilotError, SafetyLimits
+from tests.pilot.conftest import ROOT, free_udp_port, sim_process
+
+POLICIES = ROOT / "policies"
+
+
+def quiet(*_):
+    pass
+
+
+def test_lockstep_flight_reproduces_the_pure_sim_rollout():
+    """10 s under the x500 motors policy to a target 0.6 m off the start: every step within 1 cm."""
+    policy = load(POLICIES / "hover-x500-motors.yaml")
+    params = load_vehicle("x500")
+    task = load_task("hover", target_position_enu_m=(0.4, -0.3, 10.3), runtime_s=10.0)
+    port = free_udp_port()
+    with sim_process(port, "--lockstep"):
+        config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=10.0, land_after=False)
+        result = Pilot(policy, params, task, config, log=quiet).fly()
+    assert result.reason == "duration" and result.lockstep and result.autopilot == "arsquad sim"
+    flown = result.trace
+    assert len(flown) == 501
+    np.testing.assert_allclose(np.diff(flown.time_s), 0.02, atol=1.5e-3)  # one control period a step
+    # the pure-sim rollout of the same policy from the same initial state (as the telemetry gave it)
+    spec = episode.EpisodeSpec(params, task, "motors")
+    s0 = make_state(1, flown.position_enu_m[0], flown.velocity_enu_m_s[0], flown.quaternion_wxyz[0],
+                    flown.body_rates_flu_rad_s[0], flown.rotor_speeds_rad_s[0])  # fmt: skip
+    eps, obs = episode.start(spec, s0)
+    ref = rollout.rollout(spec, lambda o, idx: act(policy, o), eps, obs, record=(0,)).traces[0]
+    assert len(ref) == len(flown)
+    err = np.linalg.norm(ref.position_enu_m - flown.position_enu_m, axis=1)
+    assert err.max() < 0.01, f"max deviation {err.max():.4f} m at step {err.argmax()}"
+    moved = np.linalg.norm(flown.position_enu_m[-1] - flown.position_enu_m[0])
+    assert moved > 0.4  # it really flew to the offset target
+    np.testing.assert_allclose(flown.reward[1:], ref.reward[1:], atol=0.05)  # the shared task reward
+    assert result.success
+
+
+def test_real_time_flight_meets_the_task_criterion_and_lands(tmp_path):
+    """The ctbr policy (the level PX4 takes) at real speed, then hold, land and disarm."""
+    port = free_udp_port()
+    rrd = tmp_path / "flight.rrd"
+    with sim_process(port):
+        p = subprocess.run(
+            [sys.executable, "-m", "arsquad.cli", "fly", str(POLICIES / "hover-x500-ctbr.yaml"),
+             "--connect", f"udpin://127.0.0.1:{port}", "--duration", "5", "--json", "--rrd", str(rrd)],
+            capture_output=True, text=True, timeout=150, cwd=ROOT,
+        )  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads(p.stdout)
+    assert s["autopilot"] == "arsquad sim" and s["lockstep"] is False
+    assert s["success"] and s["end_reason"] == "duration"
+    assert s["landed"] and s["disarmed"]
+    assert 4.8 < s["duration_s"] < 5.2 and s["rms_position_error_m"] <= 0.10
+    for key in ("duration_s", "rms_position_error_m", "max_position_error_m", "success", "landed", "disarmed", "end_reason"):
+        assert key in s
+    verify = subprocess.run([str(ROOT / ".venv/bin/rerun") if (ROOT / ".venv/bin/rerun").exists() else "rerun",
+                             "rrd", "verify", str(rrd)], capture_output=True, timeout=60)  # fmt: skip
+    assert verify.returncode == 0
+    assert "OFFBOARD" in p.stderr and "armed" in p.stderr  # mode and arming events, logged
+
+
+def test_geofence_trip_hands_back_to_hold():
+    policy = load(POLICIES / "hover-x500-motors.yaml")
+    params = load_vehicle("x500")
+    # the target lies outside the fence: the policy flies towards it until the fence trips
+    task = load_task("hover", target_position_enu_m=(3.0, 0.0, 10.0), runtime_s=10.0)
+    limits = SafetyLimits(geofence_min_enu_m=(-1.0, -1.0, 0.5), geofence_max_enu_m=(1.0, 1.0, 50.0))
+    port = free_udp_port()
+    with sim_process(port, "--lockstep"):
+        config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=10.0, limits=limits, land_after=False)
+        pilot = Pilot(policy, params, task, config, log=quiet)
+        result = pilot.fly()
+    assert result.reason.startswith("geofence")
+    assert 1.0 < result.trace.position_enu_m[-1, 0] < 1.3
+    assert not result.success
+    assert any("safety: geofence" in text for _, text, _ in result.events)
+    assert any(text.startswith("mode AUTO.LOITER") for _, text, _ in result.events)
+
+
+def test_motors_policy_is_refused_where_only_ctbr_flies(monkeypatch):
+    """On an autopilot that is not arsquad's (here: its AUTOPILOT_VERSION hidden), a motors
+    policy is refused before arming with a clear reason."""
+    import bridge.pilot as pilot_mod
+
+    monkeypatch.setattr(pilot_mod, "is_arsquad_autopilot", lambda version: False)
+    policy = load(POLICIES / "hover-x500-motors.yaml")
+    port = free_udp_port()
+    with sim_process(port):
+        config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=1.0)
+        with pytest.raises(PilotError, match="'motors' cannot be flown"):
+            Pilot(policy, load_vehicle("x500"), load_task("hover"), config, log=quiet).fly()
+
+
+def test_no_autopilot_is_a_bounded_clear_error():
+    port = free_udp_port()
+    config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", heartbeat_wait_s=1.0)
+    t0 = time.monotonic()
+    with pytest.raises(PilotError, match="no autopilot heartbeat"):
+        Pilot(load(POLICIES / "hover-x500-ctbr.yaml"), load_vehicle("x500"), load_task("hover"), config, log=quiet).fly()
+    assert time.monotonic() - t0 < 5
+
+
+def test_link_loss_mid_flight_is_detected_within_3_s():
+    policy = load(POLICIES / "hover-x500-ctbr.yaml")
+    params = load_vehicle("x500")
+    port = free_udp_port()
+    with sim_process(port) as proc:
+        config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=30.0, land_after=False)
+        pilot = Pilot(policy, params, load_task("hover", runtime_s=30.0), config, log=quiet)
+        pilot.open()
+        try:
+            pilot.connect_and_check()
+            pilot.arm_and_take_off()
+            import threading
+
+            killer = threading.Timer(1.0, proc.kill)
+            killer.start()
+            t0 = time.monotonic()
+            reason, _ = pilot.fly_policy()
+            killer.cancel()
+        finally:
+            pilot.close()
+    assert "stale telemetry" in reason or "heartbeat lost" in reason
+    assert time.monotonic() - t0 < 1.0 + 3.0
