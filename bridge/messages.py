@@ -66,29 +66,8 @@ SENSORS = (
 )
 
 
-def _linear_map(f, n: int) -> np.ndarray:
-    """The (n, n) matrix of a linear function, sampled on the unit vectors."""
-    return np.stack([np.asarray(f(e), dtype=float) for e in np.eye(n)], axis=1)
-
-
-# The attitude conversion ENU/FLU -> NED/FRD is q -> q_ned_enu (x) q (x) q_flu_frd, a linear map of q
-# (then made canonical). Sampled once from arsquad.sim.frames, it costs one 4x4 product per
-# message instead of two generic batched quaternion products (tests check it equals frames').
-_M_Q_ENU_FLU_TO_NED_FRD = _linear_map(lambda q: frames.quat_multiply(frames.quat_multiply(frames.Q_NED_ENU, q), frames.Q_FLU_FRD), 4)
-
-
-_M_FLU_TO_FRD = _linear_map(frames.flu_to_frd, 3)  # the same sampling for the body-vector map
-
-
-def flu_to_frd(v_flu: np.ndarray) -> np.ndarray:
-    """Same as arsquad.sim.frames.flu_to_frd, for one vector, faster."""
-    return _M_FLU_TO_FRD @ v_flu
-
-
-def quat_enu_flu_to_ned_frd(q_enu_flu: np.ndarray) -> np.ndarray:
-    """Same as arsquad.sim.frames.quat_enu_flu_to_ned_frd, for one quaternion, faster."""
-    q = _M_Q_ENU_FLU_TO_NED_FRD @ q_enu_flu
-    return -q if q[0] < 0 else q
+flu_to_frd = frames.flu_to_frd  # (one conversion module: arsquad.sim.frames)
+quat_enu_flu_to_ned_frd = frames.quat_enu_flu_to_ned_frd
 
 
 class Truth:

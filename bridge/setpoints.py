@@ -47,8 +47,6 @@ GLOBAL_INT_FRAMES = {
 }  # fmt: skip
 
 
-# frames.frd_to_flu as a matrix, sampled once (one product per setpoint instead of a batched call)
-_M_FRD_TO_FLU = np.stack([frames.frd_to_flu(e) for e in np.eye(3)], axis=1)
 
 
 class BadSetpoint(ValueError):
@@ -213,7 +211,7 @@ def decode_attitude_target(msg, last_thrust: float) -> OffboardSetpoint:
         thrust = float(_finite([msg.thrust], 1e9, "thrust")[0])
         if not 0.0 <= thrust <= 1.0:
             raise BadSetpoint("out_of_range_setpoint", f"thrust {thrust} outside [0, 1]")
-    rates_flu = _M_FRD_TO_FLU @ rates_frd
+    rates_flu = frames.frd_to_flu(rates_frd)
     if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
         if (mask & 0b111) == 0b111:
             raise BadSetpoint("unsupported_setpoint", "type_mask ignores attitude and all body rates")

@@ -147,11 +147,11 @@ def _derivative(x, p, dx):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque):
+def _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque, yaw_share):
     """PX4-style rate PID and mixer: (thrust, body rates) setpoint -> rotor speed commands.
 
     Updates the controller memory (integral, previous rates) held in the state row `s`;
-    alpha (3,) and torque (4,) are scratch space.
+    alpha (3,), torque (4,) and yaw_share (4,) are scratch space.
     """
     for a in range(3):
         rate = s[_S_RATES0 + a]
@@ -165,13 +165,16 @@ def _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque):
         alpha[a] = p[_P_RATE_P0 + a] * err + p[_P_RATE_I0 + a] * integ - p[_P_RATE_D0 + a] * accel_meas
     collective_n = min(max(cmd[0], 0.0), 1.0) * p[_P_T_MAX_TOTAL]
     t_max = p[_P_T_MAX_TOTAL] / 4
-    # mixer: rotor thrusts = M^-1 [collective, J alpha]; the torque share first, then the
-    # collective shifted to fit the motors' range (attitude before thrust, like PX4's airmode)
+    # mixer: rotor thrusts = M^-1 [collective, J alpha], desaturated in PX4's order of priority:
+    # roll/pitch first (scaled down only if their spread alone exceeds the motors' range, and the
+    # collective shifted to make room for them, as PX4's airmode for roll/pitch), then yaw (scaled
+    # down to what the remaining headroom allows: it never moves the collective)
     for i in range(4):
-        acc = 0.0
-        for a in range(3):
-            acc += p[_P_MIXER0 + 4 * i + 1 + a] * p[_P_INERTIA0 + a] * alpha[a]
-        torque[i] = acc
+        rp = 0.0
+        for a in range(2):
+            rp += p[_P_MIXER0 + 4 * i + 1 + a] * p[_P_INERTIA0 + a] * alpha[a]
+        torque[i] = rp
+        yaw_share[i] = p[_P_MIXER0 + 4 * i + 3] * p[_P_INERTIA0 + 2] * alpha[2]
     lo = torque.min()
     hi = torque.max()
     if hi - lo > t_max:
@@ -182,6 +185,14 @@ def _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque):
         hi *= scale
     base = collective_n / 4  # M^-1 first column is 1/4 for any layout with sum(spin) = 0
     base = min(max(base, -lo), t_max - hi)
+    yaw_scale = 1.0
+    for i in range(4):
+        room = t_max - (base + torque[i]) if yaw_share[i] > 0.0 else base + torque[i]
+        need = abs(yaw_share[i])
+        if need > room:
+            yaw_scale = min(yaw_scale, max(room, 0.0) / need)
+    for i in range(4):
+        torque[i] += yaw_scale * yaw_share[i]
     k = p[_P_K_THRUST]
     for i in range(4):
         t_i = min(max(base + torque[i], 0.0), t_max)
@@ -224,13 +235,14 @@ def _step_one(s, cmd, level, p, dt, n_steps, scratch):
     torque = scratch[6, :4]
     w_half = scratch[6, 4:8]
     w_end = scratch[6, 8:12]
+    yaw_share = scratch[6, 12:16]
     for _ in range(n_steps):
         if s[_S_CRASHED] > 0.5:
             for i in range(4):
                 s[_S_ROTORS0 + i] = 0.0  # a crashed vehicle has its motors cut and stays put
             return
         if level == CTBR:
-            _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque)
+            _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque, yaw_share)
         else:
             for i in range(4):
                 w_cmd[i] = min(max(cmd[i], 0.0), 1.0) * p[_P_W_MAX]

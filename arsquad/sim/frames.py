@@ -42,6 +42,8 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 def quat_canonical(q: np.ndarray) -> np.ndarray:
     """The same rotation with w >= 0 (q and -q are one rotation)."""
     q = np.asarray(q, dtype=float)
+    if q.ndim == 1:
+        return -q if q[0] < 0 else q
     return np.where(q[..., :1] < 0, -q, q)
 
 
@@ -89,30 +91,44 @@ def euler_from_quat(q: np.ndarray) -> np.ndarray:
 
 
 # ---- the MAVLink boundary ---------------------------------------------------------------------
+# Each map below is linear; written as an index and a sign (vectors) or a constant 4x4 matrix
+# sampled from the Hamilton products that define it (quaternions), so one vector costs one or two
+# numpy operations (the MAVLink vehicle and pilot convert every message).
+_SWAP_XY = [1, 0, 2]
+_FLIP_Z = np.array([1.0, 1.0, -1.0])
+_FLIP_YZ = np.array([1.0, -1.0, -1.0])
+
+
 def enu_to_ned(v_enu: np.ndarray) -> np.ndarray:
-    """A world vector (position, velocity, acceleration) from ENU to NED."""
-    v = np.asarray(v_enu, dtype=float)
-    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+    """A world vector (position, velocity, acceleration) from ENU to NED: swap x/y, flip z."""
+    return np.asarray(v_enu, dtype=float)[..., _SWAP_XY] * _FLIP_Z
 
 
 ned_to_enu = enu_to_ned  # the map swaps x/y and flips z: it is its own inverse
 
 
 def flu_to_frd(v_flu: np.ndarray) -> np.ndarray:
-    """A body vector (body rates, specific force, torque) from FLU to FRD."""
-    v = np.asarray(v_flu, dtype=float)
-    return np.stack([v[..., 0], -v[..., 1], -v[..., 2]], axis=-1)
+    """A body vector (body rates, specific force, torque) from FLU to FRD: flip y and z."""
+    return np.asarray(v_flu, dtype=float) * _FLIP_YZ
 
 
 frd_to_flu = flu_to_frd  # its own inverse too
 
 
+def _sampled(f) -> np.ndarray:
+    return np.stack([f(e) for e in np.eye(4)], axis=1)
+
+
+# q_ned_frd = q_ned_enu (x) q_enu_flu (x) q_flu_frd, a linear (orthogonal) map of q_enu_flu
+_M_ENU_FLU_TO_NED_FRD = _sampled(lambda q: quat_multiply(quat_multiply(Q_NED_ENU, q), Q_FLU_FRD))
+_M_NED_FRD_TO_ENU_FLU = _M_ENU_FLU_TO_NED_FRD.T
+
+
 def quat_enu_flu_to_ned_frd(q_enu_flu: np.ndarray) -> np.ndarray:
     """Attitude body(FLU)->world(ENU) as body(FRD)->world(NED): q_ned_enu (x) q (x) q_flu_frd."""
-    return quat_canonical(quat_multiply(quat_multiply(Q_NED_ENU, q_enu_flu), Q_FLU_FRD))
+    return quat_canonical(np.asarray(q_enu_flu, dtype=float) @ _M_ENU_FLU_TO_NED_FRD.T)
 
 
 def quat_ned_frd_to_enu_flu(q_ned_frd: np.ndarray) -> np.ndarray:
-    """Attitude body(FRD)->world(NED) as body(FLU)->world(ENU)."""
-    q = quat_multiply(quat_multiply(quat_conjugate(Q_NED_ENU), q_ned_frd), quat_conjugate(Q_FLU_FRD))
-    return quat_canonical(q)
+    """Attitude body(FRD)->world(NED) as body(FLU)->world(ENU): the inverse map."""
+    return quat_canonical(np.asarray(q_ned_frd, dtype=float) @ _M_NED_FRD_TO_ENU_FLU.T)

@@ -167,13 +167,17 @@ def test_truth_and_messages_field_by_field():
     assert m.active == 0b1111 and m.actuator[:4] == pytest.approx([0.5, 0.6, 0.7, 0.8])
 
 
-def test_fast_frame_paths_equal_frames(rng):
+def test_frame_maps_equal_their_hamilton_product_definitions(rng):
+    """frames' matrix forms of the attitude maps equal q_ned_enu (x) q (x) q_flu_frd and back."""
     for _ in range(200):
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
-        assert np.allclose(messages.quat_enu_flu_to_ned_frd(q), frames.quat_enu_flu_to_ned_frd(q), atol=1e-15)
-        v = rng.normal(size=3)
-        assert np.array_equal(messages.flu_to_frd(v), frames.flu_to_frd(v))
+        direct = frames.quat_canonical(frames.quat_multiply(frames.quat_multiply(frames.Q_NED_ENU, q), frames.Q_FLU_FRD))
+        assert np.allclose(frames.quat_enu_flu_to_ned_frd(q), direct, atol=1e-15)
+        back = frames.quat_canonical(frames.quat_multiply(frames.quat_multiply(frames.quat_conjugate(frames.Q_NED_ENU), direct),
+                                                           frames.quat_conjugate(frames.Q_FLU_FRD)))  # fmt: skip
+        assert np.allclose(frames.quat_ned_frd_to_enu_flu(direct), back, atol=1e-15)
+        assert np.allclose(back, frames.quat_canonical(q), atol=1e-15)
 
 
 def test_heartbeat_and_version_fields():

@@ -16,7 +16,7 @@ from arsquad.sim.vehicle import load_vehicle
 from arsquad.tasks import episode, rollout
 from arsquad.tasks.config import load_task
 from bridge.pilot import Pilot, PilotConfig, PilotError, SafetyLimits
-from tests.pilot.conftest import ROOT, free_udp_port, sim_process
+from tests.pilot.sim_helpers import ROOT, free_udp_port, sim_process
 
 POLICIES = ROOT / "policies"
 

@@ -9,7 +9,7 @@ from arsquad.ars.policy import load
 from arsquad.sim.vehicle import load_vehicle
 from arsquad.tasks.config import load_task
 from bridge.pilot import PILOT_COMPID, PILOT_SYSID, Pilot, PilotConfig, PilotError
-from tests.pilot.conftest import ROOT, free_udp_port
+from tests.pilot.sim_helpers import ROOT, free_udp_port
 from tests.pilot.px4_side import Px4Side
 
 POLICIES = ROOT / "policies"
