@@ -214,7 +214,9 @@ class Pilot:
     """One flight of one policy over one MAVLink connection. The constructor opens nothing."""
 
     def __init__(self, policy: Policy, params: VehicleParams, task: TaskConfig, config: PilotConfig,
-                 log=print) -> None:  # fmt: skip
+                 log=print, on_step=None, on_event=None) -> None:  # fmt: skip
+        """on_step(time_s, state_row, action, reward) sees every control step, on_event(time_s,
+        text, level) every event, as they happen (e.g. a live Rerun stream); both must be cheap."""
         if task.control_rate_hz != policy.control_rate_hz:
             raise PilotError(f"task control rate {task.control_rate_hz} Hz != policy's {policy.control_rate_hz} Hz")
         self.policy = policy
@@ -224,6 +226,8 @@ class Pilot:
         # the task judged over the flight's own length (its halves and windows scale with it)
         self.task = dataclasses.replace(task, runtime_s=steps * task.control_dt_s)
         self.log = log
+        self.on_step = on_step
+        self.on_event = on_event
         self.conn = None
         self.target = (1, 1)
         self.autopilot_version = None
@@ -257,6 +261,8 @@ class Pilot:
         t = self.latest_time_s()
         self.events.append((t, text, level))
         self.log(f"[{t:7.2f} s] {text}")
+        if self.on_event is not None:
+            self.on_event(t, text, level)
 
     def latest_time_s(self) -> float:
         """The autopilot's time (s since its boot) of the latest position telemetry."""
@@ -481,6 +487,8 @@ class Pilot:
         state = self.state()
         memory = core.initial_memory(self.task, state)
         recorder.add(self.latest_time_s(), state[0])
+        if self.on_step is not None:
+            self.on_step(self.latest_time_s(), state[0], None, None)
         self.latencies, self.send_latencies = [], []
         self._received_at = None  # the first action answers no fresh telemetry: no latency
         reason = "duration"
@@ -507,6 +515,8 @@ class Pilot:
                 state = self.state()
                 reward, memory = core.step_reward(self.task, state, memory, np.array([False]))
                 recorder.add(self.latest_time_s(), state[0], action, reward[0])
+                if self.on_step is not None:
+                    self.on_step(self.latest_time_s(), state[0], action, reward[0])
         except KeyboardInterrupt:
             reason = "interrupted"
         trace = recorder.trace()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
 
 from arsquad.errors import UserError
 
@@ -51,26 +50,32 @@ def cmd_fly(args: argparse.Namespace) -> int:
     config = PilotConfig(connect=args.connect or DEFAULT_CONNECT, duration_s=args.duration, limits=limits,
                          land_after=not args.no_land)  # fmt: skip
     log = (lambda text: print(text, file=sys.stderr)) if args.json else print
-    pilot = Pilot(policy, spec.params, spec.task, config, log=log)
+    live = None
+    if args.connect_viewer:  # streamed while flying, in columns from a buffer (bridge of viz)
+        import rerun as rr
+
+        from arsquad.viz.recording import LiveStream
+
+        rec = rr.RecordingStream("arsquad")
+        rec.connect_grpc(args.connect_viewer)
+        live = LiveStream(rec, spec.params, policy.control, spec.task.target_position_enu_m)
+    pilot = Pilot(policy, spec.params, spec.task, config, log=log,
+                  on_step=live.add if live else None, on_event=live.event if live else None)  # fmt: skip
     try:
         result = pilot.fly()
     except PilotError as exc:
         raise FlyError(str(exc)) from None
+    finally:
+        if live is not None:
+            live.close()
+            live.rec.disconnect()
     summary = result.summary(spec.task.target_position_enu_m)
-    if args.rrd or args.connect_viewer:
-        from arsquad.viz.recording import Event, record, save_recording
+    if args.rrd:
+        from arsquad.viz.recording import Event, save_recording
 
         events = [Event(t, text, level) for t, text, level in result.events]
-        if args.rrd:
-            save_recording(args.rrd, result.trace, spec.params, policy.control, spec.task.target_position_enu_m, events)
-            summary["rrd"] = args.rrd
-        if args.connect_viewer:
-            import rerun as rr
-
-            rec = rr.RecordingStream("arsquad")
-            rec.connect_grpc(args.connect_viewer)
-            record(rec, result.trace, spec.params, policy.control, spec.task.target_position_enu_m, events)
-            rec.disconnect()
+        save_recording(args.rrd, result.trace, spec.params, policy.control, spec.task.target_position_enu_m, events)
+        summary["rrd"] = args.rrd
     if args.plot:
         from arsquad.viz import figures
 

@@ -89,15 +89,8 @@ def _airframe(params: VehicleParams) -> tuple[list, np.ndarray, float]:
     return arms + [nose], np.column_stack([xy, np.zeros(4)]), arm
 
 
-def record(
-    rec: rr.RecordingStream,
-    trace: Trace,
-    params: VehicleParams,
-    control: str,
-    target_enu_m: Iterable[float] | None = None,
-    events: Iterable[Event] = (),
-) -> None:
-    """Send a whole flight to a recording stream, a few columnar calls (no per-step logging)."""
+def log_static(rec: rr.RecordingStream, params: VehicleParams, control: str, target_enu_m=None) -> None:
+    """The blueprint, the airframe, the target and the series styles (once per recording)."""
     rec.send_blueprint(blueprint())
     strips, rotors, arm = _airframe(params)
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -105,10 +98,16 @@ def record(
     rec.log("world/vehicle/rotors", rr.Points3D(rotors, radii=arm * 0.25, colors=[200, 80, 40]), static=True)
     if target_enu_m is not None:
         rec.log("world/target", rr.Points3D([list(target_enu_m)], radii=0.1, colors=[40, 200, 40]), static=True)
-    names = ACTION_NAMES.get(control, ())
     for path, labels in SERIES.items():
         rec.log(path, rr.SeriesLines(names=list(labels)), static=True)
     rec.log("reward", rr.SeriesLines(names=["reward"]), static=True)
+    names = ACTION_NAMES.get(control, ())
+    if names:
+        rec.log("events", rr.TextLog(f"control level {control}: actions {', '.join(names)}"), static=True)
+
+
+def send_trace(rec: rr.RecordingStream, trace: Trace, params: VehicleParams, control: str) -> None:
+    """Steps of a flight (all of it, or the latest chunk) in a few columnar calls."""
     if len(trace) == 0:
         return
     times = [rr.TimeColumn(TIMELINE, duration=trace.time_s)]
@@ -125,12 +124,78 @@ def record(
             "reward", indexes=[rr.TimeColumn(TIMELINE, duration=trace.time_s[ok])],
             columns=rr.Scalars.columns(scalars=trace.reward[ok]),
         )  # fmt: skip
-    rec.log("world/trajectory", rr.LineStrips3D([trace.position_enu_m], radii=arm * 0.02), static=True)
+
+
+def log_events(rec: rr.RecordingStream, events: Iterable[Event]) -> None:
     for e in events:
         rec.set_time(TIMELINE, duration=e.time_s)
         rec.log("events", rr.TextLog(e.text, level=e.level))
-    if names:
-        rec.log("events", rr.TextLog(f"control level {control}: actions {', '.join(names)}"), static=True)
+
+
+def record(
+    rec: rr.RecordingStream,
+    trace: Trace,
+    params: VehicleParams,
+    control: str,
+    target_enu_m: Iterable[float] | None = None,
+    events: Iterable[Event] = (),
+) -> None:
+    """Send a whole flight to a recording stream, a few columnar calls (no per-step logging)."""
+    log_static(rec, params, control, target_enu_m)
+    send_trace(rec, trace, params, control)
+    if len(trace):
+        _, _, arm = _airframe(params)
+        rec.log("world/trajectory", rr.LineStrips3D([trace.position_enu_m], radii=arm * 0.02), static=True)
+    log_events(rec, events)
+
+
+class LiveStream:
+    """Streams a flight to a viewer while it flies, without slowing the control loop: `add` only
+    appends to a buffer; a background thread sends what has gathered every `period_s`, in columns."""
+
+    def __init__(self, rec: rr.RecordingStream, params: VehicleParams, control: str, target_enu_m=None,
+                 period_s: float = 0.5) -> None:  # fmt: skip
+        import threading
+
+        self.rec, self.params, self.control = rec, params, control
+        self.period_s = period_s
+        self._rows: list = []
+        self._events: list = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        log_static(rec, params, control, target_enu_m)
+        self._thread = threading.Thread(target=self._run, name="arsquad-rerun-live", daemon=True)
+        self._thread.start()
+
+    def add(self, time_s: float, state_row: np.ndarray, action=None, reward=None) -> None:
+        with self._lock:
+            self._rows.append((time_s, np.array(state_row), action, reward))
+
+    def event(self, time_s: float, text: str, level: str = "INFO") -> None:
+        with self._lock:
+            self._events.append(Event(time_s, text, level))
+
+    def _flush(self) -> None:
+        from arsquad.tasks.trace import TraceRecorder
+
+        with self._lock:
+            rows, self._rows = self._rows, []
+            events, self._events = self._events, []
+        if rows:
+            chunk = TraceRecorder()
+            for row in rows:
+                chunk.add(*row)
+            send_trace(self.rec, chunk.trace(), self.params, self.control)
+        log_events(self.rec, events)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self._flush()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._flush()
 
 
 def save_recording(

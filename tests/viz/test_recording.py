@@ -91,3 +91,38 @@ def test_view_uses_loopback(tmp_path):
 
     cmd = viewer_command("f.rrd")
     assert cmd[1:3] == ["--bind", "127.0.0.1"] and cmd[-1] == "f.rrd"
+
+
+def test_live_stream_sends_chunks_while_flying_and_loses_nothing(tmp_path, flight):
+    """LiveStream only buffers in add(); its thread sends columns every period_s."""
+    import time
+
+    import rerun as rr
+
+    from arsquad.viz.recording import LiveStream
+
+    spec, trace, _ = flight
+    path = tmp_path / "live.rrd"
+    rec = rr.RecordingStream("arsquad-live-test")
+    rec.save(str(path))
+    live = LiveStream(rec, spec.params, spec.control, spec.task.target_position_enu_m, period_s=0.05)
+    for k in range(len(trace)):
+        action = None if k == 0 else trace.action[k]
+        reward = None if k == 0 else trace.reward[k]
+        state = np.zeros(24)
+        state[0:3], state[3:6] = trace.position_enu_m[k], trace.velocity_enu_m_s[k]
+        state[6:10], state[10:13], state[13:17] = trace.quaternion_wxyz[k], trace.body_rates_flu_rad_s[k], trace.rotor_speeds_rad_s[k]
+        live.add(trace.time_s[k], state, action, reward)
+        if k % 10 == 0:
+            live.event(trace.time_s[k], f"step {k}")
+        time.sleep(0.004)  # a control loop's pace: several flushes happen meanwhile
+    live.close()
+    rec.disconnect()
+    chunks = [c for c in rc.RrdReader(str(path)).stream() if c.entity_path == "/world/vehicle" and not c.is_static]
+    assert len(chunks) > 1  # sent while flying, not in one piece at the end
+    cols = read_columns(path)
+    pos = np.array([row[0] for row in cols["/world/vehicle"]["Transform3D:translation"]])
+    t = np.array(cols["/world/vehicle"][TIMELINE]) * 1e-9
+    order = np.argsort(t, kind="stable")
+    np.testing.assert_allclose(pos[order], trace.position_enu_m, atol=1e-5)
+    assert len([x for x in cols["/events"]["TextLog:text"] if "step" in str(x)]) == len(range(0, len(trace), 10))
