@@ -309,6 +309,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_sweep(sub) -> None:
+    from arsquad.ars.sweep import add_parser
+
+    add_parser(sub)
+
+
 def _add_sim(sub) -> None:
     from bridge.sim_cli import add_parser  # MAVLink lives in bridge/; loaded when the parser is built
 
@@ -321,7 +327,7 @@ def _add_fly(sub) -> None:
     add_parser(sub)
 
 
-VERBS = [_add_vehicles, _add_rollout, _add_train, _add_eval, _add_plot, _add_sim, _add_fly, _add_view]
+VERBS = [_add_vehicles, _add_rollout, _add_train, _add_eval, _add_plot, _add_sweep, _add_sim, _add_fly, _add_view]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,6 +28,7 @@ import yaml
 
 from arsquad import __version__, config
 from arsquad.errors import UserError
+from arsquad.progress import ProgressLine
 from arsquad.ars import algorithm, evaluate
 from arsquad.ars import policy as policy_io
 from arsquad.ars.algorithm import ArsState
@@ -282,33 +283,20 @@ def load_run(run_dir: Path) -> RunRecord:
     return RunRecord(run_dir, cfg, rows, traces, build_spec(cfg).task.target_position_enu_m)
 
 
-class ProgressBar:
-    """One status line on a terminal (redrawn), or a line per evaluation elsewhere."""
+class ProgressBar(ProgressLine):
+    """Training progress: iteration, env steps, reward, the last evaluation, elapsed time."""
 
-    def __init__(self, total: int, stream=sys.stderr) -> None:
-        self.total = total
-        self.stream = stream
-        self.tty = stream.isatty()
+    def __init__(self, total: int, stream=None) -> None:
+        super().__init__(total, stream)
         self.last_eval = ""
 
     def __call__(self, row: dict) -> None:
         it = int(row["iteration"])
         if row["eval_success_rate"]:
             self.last_eval = f"{float(row['eval_success_rate']):.2f}"
-        width = 24
-        filled = int(width * it / self.total)
         reward = float(row["reward_mean"]) if row["reward_mean"] else math.nan
-        line = (
-            f"[{'#' * filled}{'.' * (width - filled)}] it {it}/{self.total}  "
-            f"steps {int(row['timesteps']):,}  reward {reward:.4g}  "
+        text = (
+            f"it {it}/{self.total}  steps {int(row['timesteps']):,}  reward {reward:.4g}  "
             f"eval success {self.last_eval or '-'}  {float(row['wall_s']):.1f} s"
         )
-        if self.tty:
-            self.stream.write("\r" + line)
-            self.stream.flush()
-        elif row["eval_success_rate"]:
-            self.stream.write(line + "\n")
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
+        self.show(it, text, milestone=bool(row["eval_success_rate"]))
