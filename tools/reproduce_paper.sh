@@ -10,9 +10,9 @@ OUT="${OUT:-runs/paper}"
 GRID="step_size=0.015,0.03;noise=0.015,0.045;n_directions=16,32;top_directions=8,16"
 
 # 1. the 100-seed study (both cores)
-python -m arsquad.ars.sweep hover-udacity-motors --seeds 100 --seed-range 0:1000 --rng-seed 0 --out "$OUT/sweep-hover"
+arsquad sweep hover-udacity-motors --seeds 100 --seed-range 0:1000 --rng-seed 0 --out "$OUT/sweep-hover"
 # 2. hyperparameter sensitivity: 16 grid points x 3 seeds (the same seeds at every point)
-python -m arsquad.ars.sweep hover-udacity-motors --seeds 3 --seed-range 0:1000 --rng-seed 1 --grid "$GRID" --out "$OUT/sweep-grid"
+arsquad sweep hover-udacity-motors --seeds 3 --seed-range 0:1000 --rng-seed 1 --grid "$GRID" --out "$OUT/sweep-grid"
 # 3. baselines and arsquad's ARS under one protocol, one process, 5 seeds each
 python tools/baselines.py --algos ddpg td3 ppo ars-sb3 arsquad --tasks hover takeoff --seeds 5 \
     --limit-s hover=20 takeoff=40 --out "$OUT/baselines"
