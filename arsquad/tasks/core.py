@@ -159,16 +159,22 @@ def step_reward(
         reward = reward + remaining * min(worst, 0.0)
     # success bookkeeping
     second_half = step > task.max_steps // 2
-    in_window = step > task.max_steps - task.takeoff_window_steps
+    if second_half.any():
+        sq_error_sum = memory.sq_error_sum_m2 + np.where(second_half, np.einsum("ij,ij->i", err, err), 0.0)
+    else:
+        sq_error_sum = memory.sq_error_sum_m2
+    if task.name == "takeoff":  # the final window is takeoff's criterion only
+        in_window = step > task.max_steps - task.takeoff_window_steps
+        window_max = np.where(in_window, np.maximum(memory.window_max_height_error_m, height_error), 0.0)
+    else:
+        window_max = memory.window_max_height_error_m
     new_memory = Memory(
         step=step,
         prev_height_error_m=height_error,
         crossed=crossed,
-        sq_error_sum_m2=memory.sq_error_sum_m2 + np.where(second_half, np.einsum("ij,ij->i", err, err), 0.0),
+        sq_error_sum_m2=sq_error_sum,
         sq_error_count=memory.sq_error_count + second_half,
-        window_max_height_error_m=np.where(
-            in_window, np.maximum(memory.window_max_height_error_m, height_error), 0.0
-        ),
+        window_max_height_error_m=window_max,
     )
     return reward, new_memory
 

@@ -97,6 +97,8 @@ def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResul
     failed = crashed | out
     reward, memory = core.step_reward(spec.task, state, episodes.memory, failed)
     truncated = core.truncation(spec.task, memory) & ~failed
+    ended = failed | truncated
+    success = core.success(spec.task, state, memory, failed) if ended.any() else np.zeros_like(ended)
     return StepResult(
         episodes=Episodes(state, memory),
         obs=core.observation(spec.task, state),
@@ -105,7 +107,7 @@ def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResul
         truncated=truncated,
         crashed=crashed,
         out_of_bounds=out,
-        success=core.success(spec.task, state, memory, failed),
+        success=success,
     )
 
 
