@@ -27,9 +27,7 @@ per run curves/<algo>-<task>-seed<s>.npz (evaluation curve, training episode ret
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
-import io
 import json
 import math
 import sys

@@ -17,7 +17,6 @@ import csv
 import datetime as _dt
 import io
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path

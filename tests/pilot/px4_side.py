@@ -22,7 +22,6 @@ import os
 
 os.environ["MAVLINK20"] = "1"
 
-import math
 import threading
 import time
 

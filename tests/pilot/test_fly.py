@@ -1,7 +1,6 @@
 """The pilot against `arsquad sim` over real UDP sockets: lockstep equals pure sim, real time
 succeeds, safety trips hand back, a lost link is detected. Every wait is bounded."""
 
-import dataclasses
 import json
 import subprocess
 import sys

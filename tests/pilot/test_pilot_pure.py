@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from arsquad.ars.policy import load
 from arsquad.sim import dynamics, frames
 from arsquad.sim.control import action_to_command
 from arsquad.sim.layout import C, S

@@ -1,7 +1,6 @@
 """The pilot against a stand-in for PX4 v1.14 (tests/pilot/px4_side.py: PX4's heartbeat, modes,
 ACKs and offboard rules as specified), since no PX4 binary can be installed here."""
 
-import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 

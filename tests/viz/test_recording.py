@@ -1,6 +1,5 @@
 """Rerun recordings read back: `rerun rrd verify` passes and the logged values are the flight."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path
