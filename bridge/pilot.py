@@ -106,6 +106,12 @@ def setpoint_message(action: np.ndarray, control: str, params: VehicleParams, ti
     )
 
 
+def is_autopilot_heartbeat(msg) -> bool:
+    """A HEARTBEAT from an autopilot's component 1 (what MAVSDK discovers too)."""
+    return (msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID)  # fmt: skip
+
+
 def param_value(msg) -> float:
     """A PARAM_VALUE's value; integers are encoded bytewise in the float field, as PX4 does."""
     if msg.param_type in (mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32,
@@ -294,8 +300,7 @@ class Pilot:
         self.latest[kind] = msg
         self.latest_at[kind] = now
         self.arrivals[kind] = self.arrivals.get(kind, 0) + 1
-        if kind == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1 \
-                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.get_srcSystem() == self.target[0]:
+        if is_autopilot_heartbeat(msg) and msg.get_srcSystem() == self.target[0]:
             self.last_heartbeat_s = now
             mode = decode_custom_mode(msg.custom_mode)
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -361,24 +366,12 @@ class Pilot:
     def connect_and_check(self) -> None:
         """Heartbeat, vehicle type, AUTOPILOT_VERSION, control level, streams, fresh telemetry."""
         self.target = (0, 0)
-
-        def first_autopilot():
-            hb = self.latest.get("HEARTBEAT")
-            if hb is not None and hb.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1 \
-                    and hb.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-                return hb
-            return None
-
         end = time.monotonic() + self.config.heartbeat_wait_s
         hb = None
         while hb is None:
             if time.monotonic() >= end:
                 raise PilotError(f"no autopilot heartbeat on {self.config.connect} within {self.config.heartbeat_wait_s:g} s")
-            for msg in self.pump(0.2):
-                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1 \
-                        and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-                    hb = msg
-                    break
+            hb = next((msg for msg in self.pump(0.2) if is_autopilot_heartbeat(msg)), None)
         self.target = (hb.get_srcSystem(), hb.get_srcComponent())
         self._dispatch(hb)
         if hb.type != mavlink.MAV_TYPE_QUADROTOR:

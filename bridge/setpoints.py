@@ -145,17 +145,24 @@ def _given(type_mask: int, ignore_bits: int, values, limit: float, what: str) ->
     return out
 
 
-def decode_position_target_local(msg, state_row: np.ndarray) -> OffboardSetpoint:
-    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, LOCAL_OFFSET_NED (position relative to
-    the vehicle), BODY_NED (velocity and acceleration in the heading frame) or BODY_OFFSET_NED."""
+def _target_fields(msg, frames_allowed: set):
+    """What both position-target messages share: the mask, the frame check, velocity,
+    acceleration and yaw fields (checked)."""
     mask = int(msg.type_mask) & 0x0FFF  # PX4's takeoff/land/idle bits (0x1000..) are not used
     _check_mask(mask)
-    frame = msg.coordinate_frame
-    if frame not in LOCAL_FRAMES:
-        raise BadSetpoint("unsupported_setpoint", f"coordinate_frame {frame} not supported")
+    if msg.coordinate_frame not in frames_allowed:
+        raise BadSetpoint("unsupported_setpoint", f"coordinate_frame {msg.coordinate_frame} not supported")
     v = _given(mask, VEL_IGNORE, (msg.vx, msg.vy, msg.vz), MAX_SPEED_M_S, "velocity")
     a = _given(mask, ACC_IGNORE, (msg.afx, msg.afy, msg.afz), MAX_ACCEL_M_S2, "acceleration")
     yaw, yaw_rate = _yaw_fields(msg, mask)
+    return mask, v, a, yaw, yaw_rate
+
+
+def decode_position_target_local(msg, state_row: np.ndarray) -> OffboardSetpoint:
+    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, LOCAL_OFFSET_NED (position relative to
+    the vehicle), BODY_NED (velocity and acceleration in the heading frame) or BODY_OFFSET_NED."""
+    mask, v, a, yaw, yaw_rate = _target_fields(msg, LOCAL_FRAMES)
+    frame = msg.coordinate_frame
     p = None
     if not mask & POS_IGNORE:
         p = _finite([msg.x, msg.y, msg.z], MAX_POSITION_M, "position")
@@ -175,13 +182,7 @@ def decode_position_target_local(msg, state_row: np.ndarray) -> OffboardSetpoint
 def decode_position_target_global(msg, origin: geo.Origin, home_ned_m: np.ndarray) -> OffboardSetpoint:
     """SET_POSITION_TARGET_GLOBAL_INT: latitude/longitude degE7, altitude AMSL (GLOBAL_INT) or above
     home (RELATIVE_ALT_INT, TERRAIN_ALT_INT on this flat ground); velocities NED."""
-    mask = int(msg.type_mask) & 0x0FFF
-    _check_mask(mask)
-    if msg.coordinate_frame not in GLOBAL_INT_FRAMES:
-        raise BadSetpoint("unsupported_setpoint", f"coordinate_frame {msg.coordinate_frame} not supported")
-    v = _given(mask, VEL_IGNORE, (msg.vx, msg.vy, msg.vz), MAX_SPEED_M_S, "velocity")
-    a = _given(mask, ACC_IGNORE, (msg.afx, msg.afy, msg.afz), MAX_ACCEL_M_S2, "acceleration")
-    yaw, yaw_rate = _yaw_fields(msg, mask)
+    mask, v, a, yaw, yaw_rate = _target_fields(msg, GLOBAL_INT_FRAMES)
     p = None
     if not mask & POS_IGNORE:
         if not (-90e7 <= msg.lat_int <= 90e7 and -180e7 <= msg.lon_int <= 180e7):

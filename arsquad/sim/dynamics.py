@@ -183,7 +183,7 @@ def _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque, yaw_share):
             torque[i] *= scale
         lo *= scale
         hi *= scale
-    base = collective_n / 4  # M^-1 first column is 1/4 for any layout with sum(spin) = 0
+    base = collective_n / 4  # M^-1's first column is 1/4: VehicleParams requires centred rotors, sum(spin) = 0
     base = min(max(base, -lo), t_max - hi)
     yaw_scale = 1.0
     for i in range(4):
