@@ -52,7 +52,7 @@ def _ports_free(ports: list[int]) -> bool:
     return True
 
 
-def free_px4_instance(first: int = 10, last: int = 60) -> int:
+def free_px4_instance(first: int = 20, last: int = 60) -> int:
     """A PX4 instance number (`px4 -i N`) whose lock file is absent and whose ports are free:
     simulator TCP 4560+N, API UDP 14540+N and 14580+N, GCS UDP 14550+N and 18570+N. Never 0."""
     for n in range(first, last):
@@ -63,7 +63,7 @@ def free_px4_instance(first: int = 10, last: int = 60) -> int:
     raise RuntimeError(f"no free PX4 instance in {first}..{last - 1}")
 
 
-def free_ardupilot_instance(first: int = 10, last: int = 40) -> int:
+def free_ardupilot_instance(first: int = 20, last: int = 40) -> int:
     """An ArduCopter instance number (`arducopter -I N`) whose ports (TCP 5760..5763 + 10 N and
     the JSON physics UDP 9002 + 10 N) are free. Never 0."""
     for n in range(first, last):
