@@ -221,7 +221,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 # ---- eval -------------------------------------------------------------------------------------
 def _add_eval(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy file on N episodes in one batch")
-    p.add_argument("policy", help="policy file (policy.yaml)")
+    p.add_argument("policy", help="a policy file (policy.yaml), or a shipped policy by name (hover-x500-ctbr)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
     p.add_argument("--randomize", action="store_true", help="randomised initial states")

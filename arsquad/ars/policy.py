@@ -218,9 +218,31 @@ def from_dict(data: Any, where: str = "policy") -> Policy:
     )
 
 
+SHIPPED_DIR = Path(__file__).resolve().parent.parent / "policies"  # the top-level policies/ (a link)
+
+
+def shipped_names() -> list[str]:
+    """Names of the shipped policies (files of the top-level policies/ folder, which the installed
+    package carries as arsquad/policies/)."""
+    return sorted(p.stem for p in SHIPPED_DIR.glob("*.yaml"))
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A shipped policy by name (`hover-x500-motors`), or else the path given."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") or len(path.parts) != 1 or path.exists():
+        return path
+    shipped = SHIPPED_DIR / f"{path}.yaml"
+    if not shipped.is_file():
+        names = ", ".join(shipped_names())
+        raise PolicyError(f"{path}: no such policy (shipped: {names}; or give a policy file's path)")
+    return shipped
+
+
 def load(path: str | Path, controls: tuple[str, ...] | None = None) -> Policy:
-    """Read a policy file. `controls`: the control levels the caller can fly; another is an error."""
-    path = Path(path)
+    """Read a policy file, or a shipped policy by name. `controls`: the control levels the caller
+    can fly; another is an error."""
+    path = resolve(path)
     try:
         text = path.read_text()
     except OSError as exc:
