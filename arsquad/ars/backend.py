@@ -24,9 +24,8 @@ class LocalBackend:
         n_policies = weights.shape[0]
         n_dir = n_policies // 2
         task = self.spec.task
-        # the same k starts for the + and the - rollout of each direction
+        # the same k starts (and action delays) for the + and the - rollout of each direction
         noise = core.sample_init_noise(task, rng, n_dir * self.k)
-        starts = core.initial_state_from_noise(task, self.spec.params, np.concatenate([noise, noise]))
         per_episode = np.repeat(weights, self.k, axis=0)  # episode j runs policy j // k
         offset = self.spec.hover_action
         acc = StatAccumulator(weights.shape[-1])
@@ -37,7 +36,7 @@ class LocalBackend:
         def observer(obs, idx):
             acc.add(obs)
 
-        episodes, obs = episode.start(self.spec, starts)
+        episodes, obs = episode.start_from_noise(self.spec, np.concatenate([noise, noise]))
         result = rollout.rollout(self.spec, policy, episodes, obs, observer=observer if self.collect_stats else None)
         shaped = result.returns - self.reward_shift * result.steps
         returns = shaped.reshape(n_policies, self.k).mean(axis=1)

@@ -50,8 +50,7 @@ class QuadVectorEnv(VectorEnv):
         """Fresh episodes for the envs in idx, each drawing from its own generator."""
         task = self.spec_.task
         noise = np.concatenate([core.sample_init_noise(task, self._rngs[i], 1) for i in idx])
-        state = core.initial_state_from_noise(task, self.spec_.params, noise)
-        return episode.Episodes(state, core.initial_memory(task, state))
+        return episode.start_from_noise(self.spec_, noise)[0]
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         if seed is None:

@@ -50,7 +50,14 @@ class TakeoffReward:
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """One task: start, target, timing, reward, bounds and success criterion."""
+    """One task: start, target, timing, reward, bounds, action latency and success criterion.
+
+    action_delay_s: [min, max] seconds of action latency (default [0, 0], none). Each episode
+    draws its delay uniformly from the range (from the episode's generator, after the start
+    draws), rounded to whole physics steps of the vehicle; a command emitted at control step t
+    reaches the vehicle that many physics steps later, the command before it holding meanwhile
+    (before the first command: the hover command). Errors: min < 0, min > max, max >= runtime_s.
+    """
 
     name: Literal["hover", "takeoff"]
     start_position_enu_m: Vec3 = (0.0, 0.0, 10.0)
@@ -70,6 +77,12 @@ class TaskConfig:
     bounds_max_enu_m: Vec3 = (150.0, 150.0, 300.0)
     randomize_init: bool = False
     init_randomization: InitRandomization = field(default_factory=InitRandomization)
+    # action latency [min, max] in s: per episode a delay is drawn uniformly from this range (with
+    # the episode's generator, like the randomised starts; no draw when min == max), rounded to
+    # whole physics steps; the command of control step t reaches the vehicle that many physics
+    # steps later, the earlier commands (the hover command before the first) holding until then.
+    # Delays of a control period or more are modelled (a queue of commands). [0, 0]: none.
+    action_delay_s: tuple[float, float] = (0.0, 0.0)
     # success: hover, RMS position error over the second half of the episode at most this
     hover_rms_error_m: float = 0.10
     # success: takeoff, final height error and height error over the final window at most these
@@ -94,6 +107,10 @@ class TaskConfig:
                 "init_randomization.position_m",
                 "randomised start positions would leave the bounds",
             )
+        lo_s, hi_s = self.action_delay_s
+        check(lo_s >= 0, "action_delay_s", f"must be >= 0 s (got min {lo_s})")
+        check(lo_s <= hi_s, "action_delay_s", f"min {lo_s} s must be <= max {hi_s} s")
+        check(hi_s < self.runtime_s, "action_delay_s", f"max {hi_s} s must be below runtime_s {self.runtime_s} s")
         check(self.hover_rms_error_m > 0, "hover_rms_error_m", "must be > 0")
         check(self.takeoff_window_s > 0, "takeoff_window_s", "must be > 0")
         if self.name == "takeoff":
@@ -126,6 +143,15 @@ class TaskConfig:
         t = self.target_position_enu_m
         lo, hi = self.bounds_min_enu_m, self.bounds_max_enu_m
         return float(sum(max(ti - a, b - ti) for ti, a, b in zip(t, lo, hi)))
+
+    @property
+    def has_action_delay(self) -> bool:
+        return self.action_delay_s[1] > 0.0
+
+    @property
+    def randomize_action_delay(self) -> bool:
+        """Whether a reset draws a delay (min < max); a fixed delay needs no draw."""
+        return self.action_delay_s[0] < self.action_delay_s[1]
 
     @functools.cached_property
     def max_steps(self) -> int:

@@ -61,18 +61,28 @@ class Memory:
         return Memory(**out)
 
 
-INIT_NOISE_SIZE = 12  # position (3), velocity (3), roll/pitch (2), yaw (1), body rates (3)
+START_NOISE_SIZE = 12  # position (3), velocity (3), roll/pitch (2), yaw (1), body rates (3)
+DELAY_NOISE = START_NOISE_SIZE  # the column of the action-delay draw
+INIT_NOISE_SIZE = START_NOISE_SIZE + 1
 
 
 def sample_init_noise(task: TaskConfig, rng: np.random.Generator | None, n: int = 1) -> np.ndarray:
-    """(n, INIT_NOISE_SIZE) uniform draws in [-1, 1] for randomised starts (zeros when the task
-    does not randomise). The only use of the RNG in a reset, so one generator per env reproduces
-    the same starts whether the envs are stepped alone or in a batch."""
-    if not task.randomize_init:
-        return np.zeros((n, INIT_NOISE_SIZE))
+    """(n, INIT_NOISE_SIZE) uniform draws in [-1, 1] for randomised starts and action delays
+    (zeros where the task does not randomise). The only use of the RNG in a reset, so one
+    generator per env reproduces the same starts whether the envs are stepped alone or in a
+    batch; a task without a delay range draws exactly what it drew before delays existed."""
+    width = START_NOISE_SIZE * task.randomize_init + task.randomize_action_delay
+    noise = np.zeros((n, INIT_NOISE_SIZE))
+    if width == 0:
+        return noise
     if rng is None:
-        raise ValueError("randomize_init needs a random generator")
-    return rng.uniform(-1.0, 1.0, (n, INIT_NOISE_SIZE))
+        raise ValueError("randomize_init and an action_delay_s range need a random generator")
+    draws = rng.uniform(-1.0, 1.0, (n, width))
+    if task.randomize_init:
+        noise[:, :START_NOISE_SIZE] = draws[:, :START_NOISE_SIZE]
+    if task.randomize_action_delay:
+        noise[:, DELAY_NOISE] = draws[:, -1]
+    return noise
 
 
 def initial_state(
@@ -90,11 +100,24 @@ def initial_state_from_noise(task: TaskConfig, params: VehicleParams, noise: np.
         [r.position_m, r.velocity_m_s, np.radians(r.roll_pitch_deg), np.radians(r.yaw_deg), r.body_rates_rad_s],
         [3, 3, 2, 1, 3],
     )
-    d = noise * half_width
+    d = noise[:, :START_NOISE_SIZE] * half_width
     pos = np.asarray(task.start_position_enu_m, dtype=float) + d[:, 0:3]
     euler = np.radians(task.start_euler_deg) + d[:, 6:9]
     q = frames.quat_from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
     return make_state(len(noise), pos, d[:, 3:6], q, d[:, 9:12], params.hover_rotor_speed_rad_s)
+
+
+def action_delay_steps(task: TaskConfig, physics_dt_s: float, noise: np.ndarray) -> np.ndarray:
+    """(n,) int64 action delays in whole physics steps, from draws of sample_init_noise:
+    uniform over task.action_delay_s, rounded to the nearest physics step."""
+    lo_s, hi_s = task.action_delay_s
+    delay_s = lo_s + (hi_s - lo_s) * 0.5 * (noise[:, DELAY_NOISE] + 1.0)
+    return np.rint(delay_s / physics_dt_s).astype(np.int64)
+
+
+def max_action_delay_steps(task: TaskConfig, physics_dt_s: float) -> int:
+    """The longest delay, in physics steps, that the task's range can draw."""
+    return int(np.rint(task.action_delay_s[1] / physics_dt_s))
 
 
 def observation(task: TaskConfig, state: np.ndarray) -> np.ndarray:

@@ -1,8 +1,12 @@
 """Batched episodes: one control step of N environments, from normalised actions to rewards.
 
 The single env, the vector env and ARS rollouts all step through `step`, so they agree exactly:
-  action -> command (sim.control) -> dynamics for one control period (sim.dynamics.step)
-  -> reward, termination, truncation, success (tasks.core).
+  action -> command (sim.control) -> [action delay] -> dynamics for one control period
+  (sim.dynamics.step) -> reward, termination, truncation, success (tasks.core).
+Action delay (task.action_delay_s): an episode with a delay of d = q k + r physics steps (k per
+control period) flies, in control step t, the command of step t - q - 1 for its first r physics
+steps and that of step t - q for the remaining k - r; the commands not yet applied wait in a
+queue (the hover command stands in for those before the first).
 """
 
 from __future__ import annotations
@@ -44,25 +48,45 @@ class EpisodeSpec:
     def hover_action(self) -> np.ndarray:
         return ctl.hover_action(self.params, self.control)
 
+    @property
+    def max_delay_steps(self) -> int:
+        """The longest action delay the task can draw, in physics steps (0: no delay)."""
+        return core.max_action_delay_steps(self.task, self.params.physics_dt_s)
+
+    @property
+    def command_queue_size(self) -> int:
+        """Past commands an episode keeps: enough for the longest delay (0 without delay)."""
+        d = self.max_delay_steps
+        return 0 if d == 0 else d // self.physics_steps_per_control + 1
+
 
 @dataclass(frozen=True)
 class Episodes:
-    """The running state of N episodes: simulator state and task memory."""
+    """The running state of N episodes: simulator state, task memory and, for tasks with an
+    action delay, each episode's delay and its queue of past commands."""
 
     state: np.ndarray  # (N, S.SIZE)
     memory: core.Memory
+    delay_steps: np.ndarray | None = None  # (N,) int64 physics steps; None: no delay
+    past_commands: np.ndarray | None = None  # (N, Q, 4): [:, i] the command of control step t - 1 - i
 
     @property
     def n(self) -> int:
         return self.state.shape[0]
 
     def take(self, idx) -> "Episodes":
-        return Episodes(self.state[idx], self.memory.take(idx))
+        if self.delay_steps is None:
+            return Episodes(self.state[idx], self.memory.take(idx))
+        return Episodes(self.state[idx], self.memory.take(idx), self.delay_steps[idx], self.past_commands[idx])
 
     def put(self, idx, other: "Episodes") -> "Episodes":
         state = self.state.copy()
         state[idx] = other.state
-        return Episodes(state, self.memory.put(idx, other.memory))
+        if self.delay_steps is None:
+            return Episodes(state, self.memory.put(idx, other.memory))
+        delay, past = self.delay_steps.copy(), self.past_commands.copy()
+        delay[idx], past[idx] = other.delay_steps, other.past_commands
+        return Episodes(state, self.memory.put(idx, other.memory), delay, past)
 
 
 @dataclass(frozen=True)
@@ -77,22 +101,57 @@ class StepResult:
     success: np.ndarray  # (N,), meaningful where terminated | truncated
 
 
-def start(spec: EpisodeSpec, state: np.ndarray) -> tuple[Episodes, np.ndarray]:
-    """Episodes starting from given states; returns them and their first observation."""
-    return Episodes(state, core.initial_memory(spec.task, state)), core.observation(spec.task, state)
+def start(spec: EpisodeSpec, state: np.ndarray, delay_steps: np.ndarray | None = None) -> tuple[Episodes, np.ndarray]:
+    """Episodes starting from given states (and action delays in physics steps, default the
+    task's shortest); returns them and their first observation."""
+    memory = core.initial_memory(spec.task, state)
+    queue = spec.command_queue_size
+    if queue == 0:
+        return Episodes(state, memory), core.observation(spec.task, state)
+    n = state.shape[0]
+    if delay_steps is None:
+        delay_steps = core.action_delay_steps(spec.task, spec.params.physics_dt_s, np.full((n, core.INIT_NOISE_SIZE), -1.0))
+    delay_steps = np.asarray(delay_steps, dtype=np.int64).reshape(n)
+    if np.any(delay_steps < 0) or np.any(delay_steps > spec.max_delay_steps):
+        raise ValueError(f"action delays must lie in [0, {spec.max_delay_steps}] physics steps")
+    hover = ctl.action_to_command(spec.hover_action[None], spec.params, spec.control)
+    past = np.repeat(hover[:, None, :], n, axis=0).repeat(queue, axis=1)
+    return Episodes(state, memory, delay_steps, past), core.observation(spec.task, state)
+
+
+def start_from_noise(spec: EpisodeSpec, noise: np.ndarray) -> tuple[Episodes, np.ndarray]:
+    """Episodes from draws of core.sample_init_noise: their start states and action delays."""
+    state = core.initial_state_from_noise(spec.task, spec.params, noise)
+    return start(spec, state, core.action_delay_steps(spec.task, spec.params.physics_dt_s, noise))
 
 
 def reset(spec: EpisodeSpec, rng: np.random.Generator | None, n: int) -> tuple[Episodes, np.ndarray]:
-    """n new episodes from the task's start distribution."""
-    return start(spec, core.initial_state(spec.task, spec.params, rng, n))
+    """n new episodes from the task's start (and action delay) distribution."""
+    return start_from_noise(spec, core.sample_init_noise(spec.task, rng, n))
+
+
+def _fly(spec: EpisodeSpec, episodes: Episodes, command: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """One control period of physics with this step's commands, through the action delay;
+    returns the new states and command queue."""
+    k = spec.physics_steps_per_control
+    if episodes.delay_steps is None:
+        return dynamics.step(episodes.state, command, spec.params, spec.control, n_steps=k), None
+    queue = np.concatenate([command[:, None, :], episodes.past_commands], axis=1)  # [:, i]: step t - i
+    q, r = np.divmod(episodes.delay_steps, k)
+    state = episodes.state.copy()
+    for r_i in np.unique(r):  # the rows sharing a split of the period step together
+        g = np.flatnonzero(r == r_i)
+        s = state[g]
+        if r_i > 0:  # the command before this one still holds for the first r physics steps
+            s = dynamics.step(s, queue[g, q[g] + 1], spec.params, spec.control, n_steps=int(r_i))
+        state[g] = dynamics.step(s, queue[g, q[g]], spec.params, spec.control, n_steps=k - int(r_i))
+    return state, queue[:, :-1]
 
 
 def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResult:
     """Advance N episodes by one control step with normalised actions (N, 4)."""
     command = ctl.action_to_command(action, spec.params, spec.control)
-    state = dynamics.step(
-        episodes.state, command, spec.params, spec.control, n_steps=spec.physics_steps_per_control
-    )
+    state, past_commands = _fly(spec, episodes, command)
     crashed, out = core.termination(spec.task, state)
     failed = crashed | out
     reward, memory = core.step_reward(spec.task, state, episodes.memory, failed)
@@ -100,7 +159,7 @@ def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResul
     ended = failed | truncated
     success = core.success(spec.task, state, memory, failed) if ended.any() else np.zeros_like(ended)
     return StepResult(
-        episodes=Episodes(state, memory),
+        episodes=Episodes(state, memory, episodes.delay_steps, past_commands),
         obs=core.observation(spec.task, state),
         reward=reward,
         terminated=failed,
