@@ -9,7 +9,9 @@ Timeline `sim_time` (a duration, seconds). Entity paths (fixed):
                            speed the rotor ran at over its maximum)
   rotor_speed_rad_s        each rotor's speed;  reward: the shared task reward per step
   events                   text log: mode changes, arming, safety trips
-A default blueprint puts the 3D view beside the time series.
+A default blueprint puts the 3D view beside the time series, its eye framing the flown path and
+the target (a live stream, whose path is not known yet, frames the target and the vehicle's
+neighbourhood).
 """
 
 from __future__ import annotations
@@ -63,11 +65,30 @@ def series(trace: Trace, params: VehicleParams, control: str) -> dict[str, np.nd
     }
 
 
-def blueprint() -> rrb.Blueprint:
+FIELD_OF_VIEW_RAD = np.radians(45.0)  # narrower than the viewer's vertical field of view: a margin
+EYE_DIRECTION_ENU = np.array([-0.55, -0.75, 0.37])  # from south-west, a little above
+MIN_FRAME_RADIUS_M = 2.0
+LIVE_FRAME_RADIUS_M = 4.0
+
+
+def eye_framing(points_enu_m: np.ndarray, min_radius_m: float = MIN_FRAME_RADIUS_M) -> rrb.EyeControls3D:
+    """An orbital eye that sees all the points (the flown path, the target): it looks at the centre
+    of their bounding box from far enough that a sphere around the box fills the field of view."""
+    points = np.asarray(points_enu_m, dtype=float).reshape(-1, 3)
+    points = points[np.isfinite(points).all(axis=1)]
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = (lo + hi) / 2
+    radius = max(float(np.linalg.norm(hi - lo)) / 2, min_radius_m)
+    direction = EYE_DIRECTION_ENU / np.linalg.norm(EYE_DIRECTION_ENU)
+    eye = centre + direction * radius / np.sin(FIELD_OF_VIEW_RAD / 2)
+    return rrb.EyeControls3D(position=eye.tolist(), look_target=centre.tolist(), eye_up=[0.0, 0.0, 1.0])
+
+
+def blueprint(eye: rrb.EyeControls3D | None = None) -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(origin="world", name="3D (ENU)"),
+                rrb.Spatial3DView(origin="world", name="3D (ENU)", eye_controls=eye),
                 rrb.TextLogView(origin="events", name="events"),
                 row_shares=[4, 1],
             ),
@@ -89,9 +110,14 @@ def _airframe(params: VehicleParams) -> tuple[list, np.ndarray, float]:
     return arms + [nose], np.column_stack([xy, np.zeros(4)]), arm
 
 
-def log_static(rec: rr.RecordingStream, params: VehicleParams, control: str, target_enu_m=None) -> None:
-    """The blueprint, the airframe, the target and the series styles (once per recording)."""
-    rec.send_blueprint(blueprint())
+def log_static(rec: rr.RecordingStream, params: VehicleParams, control: str, target_enu_m=None,
+               path_enu_m: np.ndarray | None = None) -> None:  # fmt: skip
+    """The blueprint (its eye framing `path_enu_m` and the target, or the target alone), the
+    airframe, the target and the series styles (once per recording)."""
+    framed = [np.asarray(p, dtype=float).reshape(-1, 3) for p in (path_enu_m, target_enu_m) if p is not None]
+    live = path_enu_m is None or len(path_enu_m) == 0
+    eye = eye_framing(np.vstack(framed), LIVE_FRAME_RADIUS_M if live else MIN_FRAME_RADIUS_M) if framed else None
+    rec.send_blueprint(blueprint(eye))
     strips, rotors, arm = _airframe(params)
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log("world/vehicle/airframe", rr.LineStrips3D(strips, radii=arm * 0.03), static=True)
@@ -141,11 +167,12 @@ def record(
     events: Iterable[Event] = (),
 ) -> None:
     """Send a whole flight to a recording stream, a few columnar calls (no per-step logging)."""
-    log_static(rec, params, control, target_enu_m)
+    log_static(rec, params, control, target_enu_m, trace.position_enu_m)
     send_trace(rec, trace, params, control)
     if len(trace):
-        _, _, arm = _airframe(params)
-        rec.log("world/trajectory", rr.LineStrips3D([trace.position_enu_m], radii=arm * 0.02), static=True)
+        path = [trace.position_enu_m[np.isfinite(trace.position_enu_m).all(axis=1)]]
+        rec.log("world/trajectory", rr.LineStrips3D(path, radii=rr.Radius.ui_points(1.5), colors=[60, 140, 230]),
+                static=True)  # fmt: skip
     log_events(rec, events)
 
 

@@ -125,3 +125,50 @@ def test_live_stream_sends_chunks_while_flying_and_loses_nothing(tmp_path, fligh
     order = np.argsort(t, kind="stable")
     np.testing.assert_allclose(pos[order], trace.position_enu_m, atol=1e-5)
     assert len([x for x in cols["/events"]["TextLog:text"] if "step" in str(x)]) == len(range(0, len(trace), 10))
+
+
+def _eye_controls(path: Path) -> dict[str, np.ndarray]:
+    """The 3D view's eye (position, look target, up) from the recording's blueprint store."""
+    reader = rc.RrdReader(str(path))
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        if chunk.entity_path.endswith("/EyeControls3D"):
+            rb = chunk.to_record_batch()
+            return {name.split(":")[1]: np.array(rb.column(name).to_pylist()[0][0])
+                    for name in rb.schema.names if name.startswith("EyeControls3D:")}  # fmt: skip
+    raise AssertionError("no EyeControls3D in the blueprint")
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def test_default_view_frames_the_flown_path_and_the_target(flight):
+    """Opened in the viewer, the 3D view looks at the flight: every point of the path and the
+    target lie within 25 degrees of the view axis (the viewer shows more), the eye is above the
+    ground and close enough that the vehicle is not a speck."""
+    spec, trace, path = flight
+    eye = _eye_controls(path)
+    axis = eye["look_target"] - eye["position"]
+    points = np.vstack([trace.position_enu_m, np.asarray(spec.task.target_position_enu_m)[None]])
+    worst = max(_angle_deg(p - eye["position"], axis) for p in points)
+    assert worst <= 25.0, f"a point of the flight is {worst:.1f} deg off the view axis"
+    assert eye["position"][2] > 0.0 and np.allclose(eye["eye_up"], [0, 0, 1])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    assert np.allclose(eye["look_target"], (lo + hi) / 2, atol=1e-4)
+    # a short hover barely moves: the vehicle itself must not be a speck (its airframe, tip to
+    # tip, subtends at least 4 degrees from the eye)
+    span_m = 2 * np.max(np.linalg.norm(np.asarray(spec.params.rotor_positions_flu_m), axis=1))
+    assert np.degrees(span_m / np.linalg.norm(axis)) >= 4.0
+
+
+def test_framing_a_long_climb_keeps_both_ends_in_view():
+    """A takeoff from 10 m to 150 m: both ends within the field of view, eye above ground."""
+    from arsquad.viz.recording import FIELD_OF_VIEW_RAD, eye_framing
+
+    climb = np.column_stack([np.zeros(50), np.linspace(0, 3, 50), np.linspace(10, 150, 50)])
+    eye = eye_framing(climb)
+    position, target = np.array(eye.position.as_arrow_array().to_pylist()[0]), np.array(eye.look_target.as_arrow_array().to_pylist()[0])
+    half = np.degrees(FIELD_OF_VIEW_RAD) / 2
+    for p in (climb[0], climb[-1]):
+        assert _angle_deg(p - position, target - position) <= half + 1e-6
+    assert position[2] > 0
