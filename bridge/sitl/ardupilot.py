@@ -315,6 +315,11 @@ class JsonPhysicsServer:
         self.bad_packets = 0
         self.first_packet_wall_s: float | None = None
         self.last_error = ""
+        self._stopping = False
+
+    def stop(self) -> None:
+        """Make `serve` return within its poll period (from another thread or a signal handler)."""
+        self._stopping = True
 
     def open(self) -> "JsonPhysicsServer":
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -338,7 +343,7 @@ class JsonPhysicsServer:
         assert sock is not None, "open() first"
         sock.settimeout(poll_s)
         recv, send, answer, parse = sock.recvfrom, sock.sendto, self.physics.answer, parse_servo_packet
-        while until_wall_s is None or time.monotonic() < until_wall_s:
+        while (until_wall_s is None or time.monotonic() < until_wall_s) and not self._stopping:
             try:
                 data, peer = recv(512)
             except socket.timeout:
