@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-BACKENDS = ("bridge.sitl.px4_cli",)
+BACKENDS = ("bridge.sitl.px4_cli", "bridge.sitl.ardupilot_cli")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
