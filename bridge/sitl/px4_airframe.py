@@ -42,6 +42,7 @@ AIRFRAME_IDS = {"x500": 22101, "udacity": 22102, "crazyflie": 22103, "px4-sih": 
 GENERIC_AIRFRAME_ID = 22100
 ATTITUDE_TO_RATE_P = 0.25  # attitude P (1/s) as a share of the rate P (1/s)
 PWM_MOTOR_FUNCTION_1 = 101  # PX4 output function "Motor 1"
+ARM_MATCH_CHORD = 2 * math.sin(math.radians(30.0) / 2)  # arms up to 30 deg apart match (a quad's are 90 apart)
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,7 @@ def motor_map(params: VehicleParams, ca_rotor_positions_frd_m, ca_rotor_km) -> M
     best = min(itertools.permutations(range(n)), key=lambda perm: sum(cost[i, j] for i, j in enumerate(perm)))
     spin = np.asarray(params.rotor_spin)
     for i, j in enumerate(best):
-        if cost[i, j] > 0.2:  # ~11 degrees apart
+        if cost[i, j] > ARM_MATCH_CHORD:
             raise ValueError(f"PX4 rotor {i} at {ca[i].tolist()} (FRD) has no vehicle rotor on its arm")
         if np.sign(km[i]) != spin[j]:
             raise ValueError(f"PX4 rotor {i} spins the other way from vehicle rotor {j} (KM {km[i]}, spin {spin[j]})")

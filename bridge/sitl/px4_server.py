@@ -143,6 +143,7 @@ class RunStats:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     lockstep_timeouts: int = 0
+    px4_wait_s: float = 0.0  # wall time spent waiting for PX4's answers
     bad_frames: int = 0
     ended_by: str = ""
 
@@ -150,7 +151,8 @@ class RunStats:
         ratio = self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
         return (
             f"{self.steps} steps, {self.sim_time_s:.2f} s simulated in {self.wall_time_s:.2f} s wall ({ratio:.1f}x), "
-            f"{self.lockstep_timeouts} lockstep timeouts, {self.bad_frames} bad frames; ended: {self.ended_by}"
+            f"{self.lockstep_timeouts} lockstep timeouts, {self.px4_wait_s:.2f} s waiting for PX4, "
+            f"{self.bad_frames} bad frames; ended: {self.ended_by}"
         )
 
 
@@ -264,8 +266,10 @@ class Px4SimServer:
                     ahead = pace_wall0 + (sim.sim_time_s - pace_t0_s) / speed - time.monotonic()
                     if ahead > 0:
                         time.sleep(ahead)
+                msgs = sim.outgoing()
+                waited = time.monotonic()  # sendall may already hand the CPU to PX4
                 try:
-                    self._send(sim.outgoing())
+                    self._send(msgs)
                 except OSError:
                     stats.ended_by = "PX4 disconnected"
                     break
@@ -278,6 +282,7 @@ class Px4SimServer:
                             stats.lockstep_timeouts += 1
                             break
                         alive = self._read(left)
+                    stats.px4_wait_s += time.monotonic() - waited
                 else:
                     alive = self._read(0.0)
                 if not alive:
