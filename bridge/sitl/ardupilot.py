@@ -159,10 +159,10 @@ def motor_map(params: VehicleParams, pwm_min_us: int = 1000, pwm_max_us: int = 2
 def pwm_to_motor_command(pwm_us, mapping: MotorMap) -> np.ndarray:
     """(4,) motor commands in the vehicle's rotor order (fraction of max rotor speed, 0..1) from
     ArduCopter's PWM channels 1..4 (an ESC: rotor speed linear in PWM between MOT_PWM_MIN/MAX)."""
-    pwm = np.asarray(pwm_us[:4], dtype=float)
-    fraction = np.clip((pwm - mapping.pwm_min_us) / (mapping.pwm_max_us - mapping.pwm_min_us), 0.0, 1.0)
+    low, span = mapping.pwm_min_us, mapping.pwm_max_us - mapping.pwm_min_us
     command = np.empty(4)
-    command[list(mapping.rotor_of_motor)] = fraction
+    for motor, rotor in enumerate(mapping.rotor_of_motor):  # 4 Python floats: cheaper than numpy
+        command[rotor] = min(max((pwm_us[motor] - low) / span, 0.0), 1.0)
     return command
 
 
@@ -244,14 +244,14 @@ _REPLY = (
 )
 
 
-def encode_state_reply(time_s: float, truth: Truth, home_ned_m=(0.0, 0.0, 0.0)) -> bytes:
+def encode_state_reply(time_s: float, truth: Truth, home_ned_m=np.zeros(3)) -> bytes:
     """One JSON line (newline before and after, no spaces): timestamp s, imu.gyro rad/s and
     imu.accel_body (specific force) m/s^2 in body FRD, position m (NED, relative to home),
     velocity m/s NED, quaternion wxyz body FRD -> NED."""
-    p = truth.p_ned_m - np.asarray(home_ned_m, dtype=float)
-    return _REPLY.format(
-        time_s, *truth.rates_frd_rad_s, *truth.specific_force_frd_m_s2, *p, *truth.v_ned_m_s, *truth.q_ned_frd
-    ).encode()
+    fields = np.concatenate(
+        [truth.rates_frd_rad_s, truth.specific_force_frd_m_s2, truth.p_ned_m - home_ned_m, truth.v_ned_m_s, truth.q_ned_frd]
+    )
+    return _REPLY.format(time_s, *fields.tolist()).encode()
 
 
 # ---- the physics (stateful, no sockets) --------------------------------------------------------
@@ -364,8 +364,10 @@ class JsonPhysicsServer:
 
 # ---- ArduCopter itself (thin shell) -------------------------------------------------------------
 SERIAL_PORTS_FOR_MAVLINK = (1, 2)  # SITL's SERIAL1/2 speak MAVLink 2 by default (3 and up: GPS ...)
-DEFAULT_HOME = (-35.363262, 149.165237, 0.0, 0.0)  # ArduPilot's SITL home at sea level, so its
-# air-density thrust compensation is 1, as our physics (which has no altitude dependence)
+# ArduPilot's SITL home (lat, lon deg), but 1 m above sea level: its air-density thrust compensation
+# is then 1.0001, as good as our physics' altitude-free air (at its default 584 m it would scale
+# thrust by 1.06); not 0 m, which AP_Baro takes for "no field elevation" and re-sets every second
+DEFAULT_HOME = (-35.363262, 149.165237, 1.0, 0.0)
 
 
 def arducopter_command(

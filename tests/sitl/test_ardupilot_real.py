@@ -65,6 +65,8 @@ def test_guided_takeoff_hold_and_land_on_our_x500(flight):
     client.wait(client.prearm_ok, 120.0, "pre-arm health (GPS fix, EKF position, PREARM_CHECK)")
     assert server.packets > 0 and server.bad_packets == 0
     assert any("EKF3 IMU0 is using GPS" in t for t in client.texts)
+    # home 1 m above sea level: the field elevation is set once, not reset every second (0 m)
+    assert sum("Field Elevation Set" in t for t in client.texts) <= 1, client.texts
 
     client.set_mode("GUIDED")
     client.arm()
