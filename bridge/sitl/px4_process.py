@@ -11,6 +11,7 @@ period, removes PX4's lock and socket of its instance, and the folder.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -41,6 +42,15 @@ def _command_names(bin_dir: Path) -> list[str]:
     if listing.is_file():
         names |= {line.strip() for line in listing.read_text().splitlines() if line.strip()}
     return sorted(names)
+
+
+def _keep_api_port_per_instance(rc_mavlink: Path) -> None:
+    """PX4's px4-rc.mavlink sends the API link of every instance above 9 to one shared port,
+    14549; in this private copy each instance N keeps its own 14540 + N, as instances 0-9 do."""
+    if rc_mavlink.is_file():
+        text = rc_mavlink.read_text()
+        shared = re.compile(r"^\[ \"\$px4_instance\" -gt 9 \] && udp_offboard_port_remote=14549.*$", re.M)
+        rc_mavlink.write_text(shared.sub("# (arsquad: the API link stays on 14540 + instance for every instance)", text))
 
 
 class Px4Process:
@@ -97,6 +107,7 @@ class Px4Process:
             p.chmod(p.stat().st_mode | 0o200)
         (root / "etc").chmod(0o755)
         self.airframe_path = write_airframe(self.params, airframes, source=self.source)
+        _keep_api_port_per_instance(root / "etc" / "init.d-posix" / "px4-rc.mavlink")
         (root / "work").mkdir()
         return root
 

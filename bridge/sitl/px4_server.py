@@ -146,13 +146,15 @@ class RunStats:
     px4_wait_s: float = 0.0  # wall time spent waiting for PX4's answers
     bad_frames: int = 0
     ended_by: str = ""
+    final_position_enu_m: tuple = (math.nan, math.nan, math.nan)
 
     def summary(self) -> str:
         ratio = self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
         return (
             f"{self.steps} steps, {self.sim_time_s:.2f} s simulated in {self.wall_time_s:.2f} s wall ({ratio:.1f}x), "
             f"{self.lockstep_timeouts} lockstep timeouts, {self.px4_wait_s:.2f} s waiting for PX4, "
-            f"{self.bad_frames} bad frames; ended: {self.ended_by}"
+            f"{self.bad_frames} bad frames; final position ENU ({', '.join(f'{v:.2f}' for v in self.final_position_enu_m)}) m; "
+            f"ended: {self.ended_by}"
         )
 
 
@@ -295,4 +297,5 @@ class Px4SimServer:
             stats.steps = sim.steps
             stats.sim_time_s = sim.sim_time_s
             stats.wall_time_s = time.monotonic() - wall0
+            stats.final_position_enu_m = tuple(float(v) for v in sim.position_enu_m)
         return stats
