@@ -327,7 +327,13 @@ def _add_fly(sub) -> None:
     add_parser(sub)
 
 
-VERBS = [_add_vehicles, _add_rollout, _add_train, _add_eval, _add_plot, _add_sweep, _add_sim, _add_fly, _add_view]
+def _add_sitl(sub) -> None:
+    from bridge.sitl.cli import add_parser  # `sitl px4`, ...: arsquad's physics under a real autopilot
+
+    add_parser(sub)
+
+
+VERBS = [_add_vehicles, _add_rollout, _add_train, _add_eval, _add_plot, _add_sweep, _add_sim, _add_fly, _add_sitl, _add_view]
 
 
 def main(argv: list[str] | None = None) -> int:
