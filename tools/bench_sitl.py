@@ -12,7 +12,8 @@ frames per simulated second.
      Printed per speedup: simulated over wall time between the client's first and last
      LOCAL_POSITION_NED (frames/s = that factor x 1200; lockstep holds: ArduCopter waits for
      every reply, so a speedup above what the loop sustains only runs it flat out), and wall time
-     from start to armed and to 10 m. Target: at least 5x real time.
+     from start to armed and to 10 m, and the CPU each process used (share of one core) over
+     that time: which side limits the loop. Target: at least 5x real time.
 Figures taken while other work runs on the machine are noisy; say so when quoting them.
 """
 
@@ -51,6 +52,12 @@ def bench_ardupilot_physics(vehicle: str = "x500", frames: int = 20000) -> float
     return (frames - 1) / (time.perf_counter() - start)
 
 
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) a process has used so far (/proc/<pid>/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def bench_ardupilot_flight(binary: Path, vehicle: str, instance: int, speedup: float) -> dict:
     """One run of `arsquad sitl ardupilot --arducopter` to 10 m; figures as in the module doc."""
     from bridge.sitl import ardupilot as ap
@@ -62,15 +69,18 @@ def bench_ardupilot_flight(binary: Path, vehicle: str, instance: int, speedup: f
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     client = None
     try:
+        copter_pid = None
         for _ in range(2):
             line = proc.stdout.readline()
-            if "ArduCopter started" in line:
+            if "ArduCopter started (pid " in line:
+                copter_pid = int(line.split("(pid ")[1].split(",")[0])
                 break
         client = ArduCopterClient(ap.mavlink_port(instance))
         client.wait(lambda: "HEARTBEAT" in client.last, 30.0, "HEARTBEAT")
         client.request_streams()
         client.wait(lambda: client.local_ned() is not None, 60.0, "LOCAL_POSITION_NED")
         first_sim_s, first_wall = client.local_ned()[0], time.monotonic()
+        cpu_first = (_cpu_s(proc.pid), _cpu_s(copter_pid))
         client.wait(client.prearm_ok, 300.0, "pre-arm health")
         prearm_wall = time.monotonic() - start
         client.set_mode("GUIDED")
@@ -80,7 +90,9 @@ def bench_ardupilot_flight(binary: Path, vehicle: str, instance: int, speedup: f
         client.wait(lambda: client.local_ned()[3] < -9.9, 120.0, "10 m")
         at_10m_wall = time.monotonic() - start
         sim_s = client.local_ned()[0] - first_sim_s
-        factor = sim_s / (time.monotonic() - first_wall)
+        wall_s = time.monotonic() - first_wall
+        factor = sim_s / wall_s
+        physics_cpu, copter_cpu = ((_cpu_s(pid) - c0) / wall_s for pid, c0 in zip((proc.pid, copter_pid), cpu_first))
     finally:
         if client is not None:
             client.close()
@@ -90,6 +102,8 @@ def bench_ardupilot_flight(binary: Path, vehicle: str, instance: int, speedup: f
         "speedup": speedup,
         "real_time_factor": factor,
         "frames_per_s": factor * ARDUPILOT_FRAME_RATE_HZ,
+        "physics_cpu_share": physics_cpu,
+        "arducopter_cpu_share": copter_cpu,
         "prearm_wall_s": prearm_wall,
         "armed_wall_s": armed_wall,
         "at_10m_wall_s": at_10m_wall,
@@ -111,7 +125,8 @@ def bench_ardupilot(vehicle: str = "x500", instance: int = 1, speedups=(5, 10, 2
         rows.append(r)
         print(
             f"ardupilot --speedup {speedup:g}: {r['frames_per_s']:,.0f} frames/s = {r['real_time_factor']:.1f}x real time"
-            f" (ArduCopter included); wall from start: pre-arm {r['prearm_wall_s']:.1f} s, armed {r['armed_wall_s']:.1f} s,"
+            f" (ArduCopter included; CPU: physics {r['physics_cpu_share']:.0%}, ArduCopter {r['arducopter_cpu_share']:.0%} of a core);"
+            f" wall from start: pre-arm {r['prearm_wall_s']:.1f} s, armed {r['armed_wall_s']:.1f} s,"
             f" 10 m {r['at_10m_wall_s']:.1f} s",
             flush=True,
         )

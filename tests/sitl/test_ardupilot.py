@@ -10,6 +10,8 @@ import dataclasses
 import json
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 
@@ -325,3 +327,25 @@ def test_arducopter_command_line():
     assert cmd[cmd.index("--serial1") + 1] == "udpclient:10.0.0.2:14550"
     assert "-w" in cmd
     assert ap.json_port(3) == 9032 and ap.mavlink_port(3) == 5790
+
+
+def test_arsquad_cli_has_the_verb(capsys):
+    from arsquad import cli
+
+    assert cli.main(["sitl", "ardupilot", "--vehicle", "udacity", "--print-params"]) == 0
+    assert "FRAME_TYPE 6\n" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "module,forbidden",
+    [
+        ("bridge.sitl.ardupilot", ["bridge.autopilot", "bridge.pilot", "arsquad.envs", "arsquad.ars", "arsquad.viz"]),
+        ("bridge.sitl.ardupilot_cli", ["numba", "pymavlink", "bridge.sitl.ardupilot", "arsquad.sim"]),  # a light CLI
+    ],
+)
+def test_layers(module, forbidden):
+    """sitl imports the shared top level of bridge and arsquad.sim, never autopilot or pilot."""
+    code = f"import json, sys; import {module}; print(json.dumps(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    loaded = set(json.loads(out.stdout))
+    assert not [m for m in loaded for f in forbidden if m == f or m.startswith(f + ".")]
