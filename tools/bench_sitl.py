@@ -1,6 +1,17 @@
 """Real autopilots on arsquad's physics (`arsquad sitl ...`): lockstep speed and time to fly.
 
-    python tools/bench_sitl.py [--only ardupilot] [--vehicle x500] [--instance 1]
+    python tools/bench_sitl.py [--only ardupilot|px4] [--vehicle x500] [--instance 1] [--px4-instance 1]
+
+px4 (`bench_px4`): PX4 SITL over simulator_mavlink, lockstep at 250 Hz (4 ms steps).
+  1. The simulator alone: `Px4Sim` in a loop (sensor model, HIL_SENSOR/HIL_GPS/HIL_STATE_QUATERNION
+     packing, HIL_ACTUATOR_CONTROLS decoding, dynamics step), steps per second of one core.
+  2. Lockstep with PX4's own process: PX4 started by `Px4Process`, the server in this process (no
+     MAVLink client here, nothing else competing for this interpreter), --speed 0: steps per
+     second once PX4 answers every step (after its boot), and the CPU each process used. Target:
+     at least 10x real time (2500 steps/s).
+  3. Time to fly: `arsquad sitl px4 --px4 ... --speed 0` started as a user would, a pymavlink client
+     on PX4's API link (udp 14540+N): wall time from the start to armable, armed and 10 m (AUTO.TAKEOFF
+     with MIS_TAKEOFF_ALT 10), and to landed and disarmed after 5 s of Hold.
 
 ardupilot (`bench_ardupilot`): ArduCopter SITL over the JSON protocol, at its SIM_RATE_HZ of 1200
 frames per simulated second.
@@ -32,6 +43,8 @@ sys.path.insert(0, str(ROOT))  # the repository's packages and tests/sitl/ardupi
 
 ARDUCOPTER = ROOT.parent / "shared" / "autopilots" / "ardupilot" / "arducopter"
 ARDUPILOT_FRAME_RATE_HZ = 1200
+PX4 = ROOT.parent / "shared" / "autopilots" / "px4" / "bin" / "px4"
+PX4_STEP_RATE_HZ = 250
 
 
 def bench_ardupilot_physics(vehicle: str = "x500", frames: int = 20000) -> float:
@@ -63,7 +76,7 @@ def bench_ardupilot_flight(binary: Path, vehicle: str, instance: int, speedup: f
     from bridge.sitl import ardupilot as ap
     from tests.sitl.ardupilot_side import ArduCopterClient
 
-    cmd = [sys.executable, "-m", "bridge.sitl.ardupilot_cli", "ardupilot", "--vehicle", vehicle,
+    cmd = [sys.executable, "-m", "bridge.sitl.ardupilot_cli", "--vehicle", vehicle,
            "--arducopter", str(binary), "--instance", str(instance), "--speedup", f"{speedup:g}", "--duration", "300"]  # fmt: skip
     start = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -133,13 +146,132 @@ def bench_ardupilot(vehicle: str = "x500", instance: int = 1, speedups=(5, 10, 2
     return rows
 
 
+# ---- PX4 ----------------------------------------------------------------------------------------
+def bench_px4_simulator(vehicle: str = "x500", steps: int = 20000) -> float:
+    """Steps per second of `Px4Sim` alone (no sockets): messages out, PX4's answer in, one step."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from arsquad.sim.vehicle import load_vehicle
+    from bridge.sitl.px4_airframe import vehicle_motor_map
+    from bridge.sitl.px4_server import Px4Sim
+
+    params = load_vehicle(vehicle)
+    sim = Px4Sim(params, vehicle_motor_map(params))
+    sim.hil_state_interval_us = 5000  # as PX4 asks
+    packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mavlink.MAVLink(None)
+    hover = [params.hover_motor_command] * 4 + [0.0] * 12
+
+    def one_step() -> None:
+        b"".join(m.pack(packer) for m in sim.outgoing())
+        answer = mavlink.MAVLink_hil_actuator_controls_message(sim.t_us, hover, 129, 1).pack(packer)
+        for m in parser.parse_buffer(answer):
+            sim.receive(m)
+        sim.advance()
+
+    for _ in range(200):  # compile and warm up
+        one_step()
+    start = time.perf_counter()
+    for _ in range(steps):
+        one_step()
+    return steps / (time.perf_counter() - start)
+
+
+def bench_px4_lockstep(binary: Path, vehicle: str, instance: int, duration_s: float = 30.0) -> dict:
+    """PX4 and the server in lockstep at --speed 0 for `duration_s` of sim time (module doc, 2)."""
+    from arsquad.sim.vehicle import load_vehicle
+    from bridge.sitl.px4_airframe import vehicle_motor_map
+    from bridge.sitl.px4_process import Px4Process
+    from bridge.sitl.px4_server import SIMULATOR_PORT, Px4Sim, Px4SimServer
+
+    params = load_vehicle(vehicle)
+    sim = Px4Sim(params, vehicle_motor_map(params))
+    marks = {}
+
+    def on_step(s) -> None:
+        if s.controls_received and "wall" not in marks:
+            marks.update(wall=time.monotonic(), steps=s.steps, cpu=(time.process_time(), _cpu_s(px4.pid)))
+
+    server = Px4SimServer(sim, port=SIMULATOR_PORT + instance, speed=0, on_step=on_step)
+    px4 = Px4Process(binary, params, instance, speed_factor=10.0)
+    server.listen()
+    try:
+        px4.start()
+        if not server.accept(30.0):
+            raise RuntimeError("PX4 did not connect:\n" + px4.log_tail())
+        stats = server.run(duration_s)
+        wall = time.monotonic() - marks["wall"]
+        cpu_self, cpu_px4 = time.process_time() - marks["cpu"][0], _cpu_s(px4.pid) - marks["cpu"][1]
+    finally:
+        server.close()
+        px4.stop()
+    steps = stats.steps - marks["steps"]
+    return {
+        "steps_per_s": steps / wall,
+        "real_time_factor": steps / wall / PX4_STEP_RATE_HZ,
+        "server_cpu_share": cpu_self / wall,
+        "px4_cpu_share": cpu_px4 / wall,
+        "timeouts": stats.lockstep_timeouts,
+        "summary": stats.summary(),
+    }
+
+
+def bench_px4_flight(binary: Path, vehicle: str, instance: int) -> dict:
+    """`arsquad sitl px4 --px4 --speed 0` to 10 m, 5 s of Hold, land (module doc, 3)."""
+    from bridge.sitl.px4_client import Px4Api, fly_takeoff_hold_land
+
+    cmd = [sys.executable, "-m", "arsquad.cli", "sitl", "px4", "--vehicle", vehicle, "--px4", str(binary),
+           "--instance", str(instance), "--speed", "0", "--param", "MIS_TAKEOFF_ALT=10"]  # fmt: skip
+    start = time.monotonic()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    api = Px4Api(14540 + instance)
+    try:
+        api.open(60.0)
+        r = fly_takeoff_hold_land(api, start, hold_s=5.0, climb_to_m=10.0 - 0.1, timeout_s=120.0)
+    finally:
+        api.close()
+        os.kill(proc.pid, signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+    return {"report": r, "summary": out.strip().splitlines()[-1] if out.strip() else ""}
+
+
+def bench_px4(vehicle: str = "x500", instance: int = 1, binary: Path | None = None) -> dict:
+    """Print and return the PX4 figures (module doc)."""
+    sps = bench_px4_simulator(vehicle)
+    print(f"px4: simulator alone {sps:,.0f} steps/s = {sps / PX4_STEP_RATE_HZ:.1f}x real time at 250 Hz", flush=True)
+    binary = Path(os.environ.get("ARSQUAD_PX4", binary or PX4))
+    if not binary.is_file():
+        print(f"px4: {binary} not found (set ARSQUAD_PX4); lockstep and flight figures skipped")
+        return {"simulator_steps_per_s": sps}
+    lock = bench_px4_lockstep(binary, vehicle, instance)
+    print(
+        f"px4 lockstep --speed 0: {lock['steps_per_s']:,.0f} steps/s = {lock['real_time_factor']:.1f}x real time"
+        f" (PX4 included; CPU: server {lock['server_cpu_share']:.0%}, PX4 {lock['px4_cpu_share']:.0%} of a core;"
+        f" {lock['timeouts']} lockstep timeouts)",
+        flush=True,
+    )
+    flight = bench_px4_flight(binary, vehicle, instance)
+    r = flight["report"]
+    print(
+        f"px4 flight --speed 0: wall from start: armable {r.armable_wall_s:.1f} s, armed {r.armed_wall_s:.1f} s,"
+        f" 10 m {r.climbed_wall_s:.1f} s, landed {r.landed_wall_s:.1f} s, disarmed {r.disarmed_wall_s:.1f} s"
+        f" ({r.sim_time_s:.1f} s simulated); Hold max deviation {r.hold_max_deviation_m:.2f} m",
+        flush=True,
+    )
+    print(f"px4: {flight['summary']}")
+    return {"simulator_steps_per_s": sps, "lockstep": lock, "flight": flight}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", choices=["ardupilot"], help="run one autopilot's benchmark")
+    parser.add_argument("--only", choices=["ardupilot", "px4"], help="run one autopilot's benchmark")
     parser.add_argument("--vehicle", default="x500")
     parser.add_argument("--instance", type=int, default=1, help="ArduCopter instance (-I N)")
     parser.add_argument("--speedup", type=float, action="append", help="ArduCopter --speedup (repeatable)")
+    parser.add_argument("--px4-instance", type=int, default=1, help="PX4 instance (-i N)")
     args = parser.parse_args(argv)
+    if args.only in (None, "px4"):
+        bench_px4(args.vehicle, args.px4_instance)
     if args.only in (None, "ardupilot"):
         bench_ardupilot(args.vehicle, args.instance, tuple(args.speedup or (5, 10, 20, 100)))
     return 0

@@ -1,6 +1,7 @@
 """`arsquad sitl ardupilot`: arsquad's physics for ArduCopter SITL over its JSON protocol.
 
     arsquad sitl ardupilot --vehicle x500                       # answer an ArduCopter you start
+    python -m bridge.sitl.ardupilot_cli --vehicle x500          # the same
     arsquad sitl ardupilot --vehicle x500 --arducopter PATH --speedup 10 --mavlink udpout:127.0.0.1:14550
 
 Listens on UDP 9002 + 10 * instance. With --arducopter it starts ArduCopter itself (JSON model,
@@ -121,15 +122,10 @@ def cmd_ardupilot(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="arsquad sitl")
-    subs = parser.add_subparsers(dest="backend", required=True)
-    add_parser(subs)
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except UserError as e:
-        print(f"arsquad sitl ardupilot: {e}", file=sys.stderr)
-        return 2
+    """`python -m bridge.sitl.ardupilot_cli ARGS` is `arsquad sitl ardupilot ARGS`."""
+    from arsquad.cli import main as arsquad_main
+
+    return arsquad_main(["sitl", "ardupilot", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -306,11 +306,11 @@ def test_rate_gains_reproduce_the_vehicles_own():
 
 
 def test_cli_prints_params_and_refuses_bad_options(capsys):
-    assert ardupilot_cli.main(["ardupilot", "--vehicle", "x500", "--print-params"]) == 0
+    assert ardupilot_cli.main(["--vehicle", "x500", "--print-params"]) == 0
     assert capsys.readouterr().out == ap.parameter_file_text(load_vehicle("x500"))
-    assert ardupilot_cli.main(["ardupilot", "--mavlink", "udpout:127.0.0.1:14550"]) == 2
+    assert ardupilot_cli.main(["--mavlink", "udpout:127.0.0.1:14550"]) == 2
     assert "--mavlink needs --arducopter" in capsys.readouterr().err
-    args = ["ardupilot", "--arducopter", "/nonexistent/arducopter", "--mavlink", "udpin:0.0.0.0:14550"]
+    args = ["--arducopter", "/nonexistent/arducopter", "--mavlink", "udpin:0.0.0.0:14550"]
     assert ardupilot_cli.main(args) == 2
     assert "use udpout:HOST:PORT" in capsys.readouterr().err
 

@@ -103,7 +103,7 @@ def test_cli_starts_arducopter_answers_and_stops_it():
     is on ArduCopter's TCP port), and at SIGTERM ArduCopter stopped, a summary printed."""
     binary = arducopter_binary()
     instance = free_ardupilot_instance()
-    cmd = [sys.executable, "-m", "bridge.sitl.ardupilot_cli", "ardupilot", "--vehicle", "x500",
+    cmd = [sys.executable, "-m", "bridge.sitl.ardupilot_cli", "--vehicle", "x500",
            "--arducopter", str(binary), "--instance", str(instance), "--speedup", "20", "--duration", "60"]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     client = None
