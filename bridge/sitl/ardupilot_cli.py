@@ -86,6 +86,14 @@ def cmd_ardupilot(args: argparse.Namespace) -> int:
             flush=True,
         )
 
+    if copter is None:
+        shipped = ap.PARAMS_DIR / f"{params.name}.parm"
+        parm = shipped if shipped.is_file() else f"(the output of --print-params for {args.vehicle})"
+        print(
+            f"start ArduCopter as: arducopter --model JSON:127.0.0.1 -I {args.instance} -w"
+            f" --home {','.join(f'{v:g}' for v in ap.DEFAULT_HOME)} --defaults <its folder>/copter.parm,{parm}",
+            flush=True,
+        )
     previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)
     start = time.monotonic()
     try:
