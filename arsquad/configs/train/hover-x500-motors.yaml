@@ -4,6 +4,10 @@ task: hover
 vehicle: x500
 control: motors
 randomize_init: true
+# the real loop's latency (telemetry age + autopilot tick + link), randomised per episode; see
+# bridge/pilot/README.md "Why the x500 ctbr policy flipped on real PX4"
+task_overrides:
+  action_delay_s: [0.0, 0.04]
 seed: 0
 ars:
   variant: V2-t
