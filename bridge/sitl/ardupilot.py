@@ -370,6 +370,11 @@ SERIAL_PORTS_FOR_MAVLINK = (1, 2)  # SITL's SERIAL1/2 speak MAVLink 2 by default
 DEFAULT_HOME = (-35.363262, 149.165237, 1.0, 0.0)
 
 
+def home_argument(home=DEFAULT_HOME) -> str:
+    """ArduPilot's --home value: lat,lon (deg),alt (m AMSL),heading (deg), digits kept."""
+    return ",".join(repr(float(v)) for v in home)
+
+
 def arducopter_command(
     binary: Path,
     defaults: list[Path],
@@ -391,7 +396,7 @@ def arducopter_command(
         "--speedup", f"{speedup:g}",
         "-I", str(instance),
         "--defaults", ",".join(str(p) for p in defaults),
-        "--home", ",".join(f"{v:g}" for v in home),
+        "--home", home_argument(home),
         "-w",
     ]  # fmt: skip
     for serial, endpoint in zip(SERIAL_PORTS_FOR_MAVLINK, mavlink):

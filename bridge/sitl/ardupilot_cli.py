@@ -91,7 +91,7 @@ def cmd_ardupilot(args: argparse.Namespace) -> int:
         parm = shipped if shipped.is_file() else f"(the output of --print-params for {args.vehicle})"
         print(
             f"start ArduCopter as: arducopter --model JSON:127.0.0.1 -I {args.instance} -w"
-            f" --home {','.join(f'{v:g}' for v in ap.DEFAULT_HOME)} --defaults <its folder>/copter.parm,{parm}",
+            f" --home {ap.home_argument()} --defaults <its folder>/copter.parm,{parm}",
             flush=True,
         )
     previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)

@@ -326,6 +326,7 @@ def test_arducopter_command_line():
     assert cmd[cmd.index("--defaults") + 1] == "/x/copter.parm,/t/x500.parm"
     assert cmd[cmd.index("--serial1") + 1] == "udpclient:10.0.0.2:14550"
     assert "-w" in cmd
+    assert cmd[cmd.index("--home") + 1] == "-35.363262,149.165237,1.0,0.0"
     assert ap.json_port(3) == 9032 and ap.mavlink_port(3) == 5790
 
 
