@@ -11,7 +11,8 @@ px4 (`bench_px4`): PX4 SITL over simulator_mavlink, lockstep at 250 Hz (4 ms ste
      at least 10x real time (2500 steps/s).
   3. Time to fly: `arsquad sitl px4 --px4 ... --speed 0` started as a user would, a pymavlink client
      on PX4's API link (udp 14540+N): wall time from the start to armable, armed and 10 m (AUTO.TAKEOFF
-     with MIS_TAKEOFF_ALT 10), and to landed and disarmed after 5 s of Hold.
+     with MIS_TAKEOFF_ALT 11: the altitude PX4 estimates passes 10 m), and to landed and disarmed
+     after 5 s of Hold.
 
 ardupilot (`bench_ardupilot`): ArduCopter SITL over the JSON protocol, at its SIM_RATE_HZ of 1200
 frames per simulated second.
@@ -217,17 +218,17 @@ def bench_px4_lockstep(binary: Path, vehicle: str, instance: int, duration_s: fl
 
 
 def bench_px4_flight(binary: Path, vehicle: str, instance: int) -> dict:
-    """`arsquad sitl px4 --px4 --speed 0` to 10 m, 5 s of Hold, land (module doc, 3)."""
+    """`arsquad sitl px4 --px4 --speed 0` past 10 m, 5 s of Hold, land (module doc, 3)."""
     from bridge.sitl.px4_client import Px4Api, fly_takeoff_hold_land
 
     cmd = [sys.executable, "-m", "arsquad.cli", "sitl", "px4", "--vehicle", vehicle, "--px4", str(binary),
-           "--instance", str(instance), "--speed", "0", "--param", "MIS_TAKEOFF_ALT=10"]  # fmt: skip
+           "--instance", str(instance), "--speed", "0", "--param", "MIS_TAKEOFF_ALT=11"]  # fmt: skip
     start = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     api = Px4Api(14540 + instance)
     try:
         api.open(60.0)
-        r = fly_takeoff_hold_land(api, start, hold_s=5.0, climb_to_m=10.0 - 0.1, timeout_s=120.0)
+        r = fly_takeoff_hold_land(api, start, hold_s=5.0, climb_to_m=10.0, timeout_s=120.0)
     finally:
         api.close()
         os.kill(proc.pid, signal.SIGTERM)

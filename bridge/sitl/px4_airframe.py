@@ -106,10 +106,10 @@ class MotorMap:
     def motor_commands(self, controls) -> np.ndarray:
         """(4,) motor commands (fraction of max rotor speed, 0..1) in the vehicle's rotor order;
         non-finite outputs (PX4's disarmed NaN) count as 0."""
-        u = np.asarray(controls, dtype=float)[: len(self.vehicle_rotor)]
-        u = np.clip(np.where(np.isfinite(u), u, 0.0), 0.0, 1.0)
         out = np.zeros(len(self.vehicle_rotor))
-        out[list(self.vehicle_rotor)] = u
+        for i, j in enumerate(self.vehicle_rotor):  # plain floats: 4 values, every 4 ms
+            u = float(controls[i])
+            out[j] = min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0
         return out
 
 

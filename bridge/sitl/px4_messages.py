@@ -37,9 +37,9 @@ G0_M_S2 = 9.80665  # mG per m/s^2 is 1000 / G0
 def hil_sensor(r: ImuBaro, mag: bool, baro: bool, sensor_id: int = LOCKSTEP_IMU_ID) -> mavlink.MAVLink_hil_sensor_message:
     """HIL_SENSOR: IMU always; mag and baro marked fresh only when `mag` / `baro`."""
     fields = ACCEL_FIELDS | GYRO_FIELDS | (MAG_FIELDS if mag else 0) | (BARO_FIELDS if baro else 0)
-    ax, ay, az = (float(v) for v in r.accel_frd_m_s2)
-    gx, gy, gz = (float(v) for v in r.gyro_frd_rad_s)
-    mx, my, mz = (float(v) for v in r.mag_frd_gauss)
+    ax, ay, az = r.accel_frd_m_s2.tolist()
+    gx, gy, gz = r.gyro_frd_rad_s.tolist()
+    mx, my, mz = r.mag_frd_gauss.tolist()
     return mavlink.MAVLink_hil_sensor_message(
         r.time_us, ax, ay, az, gx, gy, gz, mx, my, mz,
         float(r.abs_pressure_hpa), 0.0, float(r.pressure_alt_m), float(r.temperature_c), fields, sensor_id,
