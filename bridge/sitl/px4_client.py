@@ -132,22 +132,22 @@ def fly_takeoff_hold_land(
     if api.takeoff() != 0:
         raise RuntimeError("PX4 refused the takeoff")
 
-    def mode_then_climb(sub_mode: int):
-        def check(m) -> bool:
-            if m.get_type() == "LOCAL_POSITION_NED" and math.isnan(r.climbed_wall_s) and -m.z >= climb_to_m:
-                r.climbed_wall_s = wall()
-            return api.mode()[:2] == (PX4_MAIN_AUTO, sub_mode)
+    def climbed(m) -> None:
+        if m.get_type() == "LOCAL_POSITION_NED" and math.isnan(r.climbed_wall_s) and -m.z >= climb_to_m:
+            r.climbed_wall_s = wall()
 
-        return check
+    def in_mode(sub_mode: int):
+        return lambda m: climbed(m) or api.mode()[:2] == (PX4_MAIN_AUTO, sub_mode)
 
-    api.wait(mode_then_climb(PX4_SUB_TAKEOFF), timeout_s, "AUTO.TAKEOFF")
-    api.wait(mode_then_climb(PX4_SUB_LOITER), timeout_s, "AUTO.LOITER after the takeoff")
+    api.wait(in_mode(PX4_SUB_TAKEOFF), timeout_s, "AUTO.TAKEOFF")
+    api.wait(in_mode(PX4_SUB_LOITER), timeout_s, "AUTO.LOITER after the takeoff")
     settled_at = api.time_s + settle_s
-    api.wait(lambda m: api.time_s >= settled_at, timeout_s, "settling in Hold")
+    api.wait(lambda m: climbed(m) or api.time_s >= settled_at, timeout_s, "settling in Hold")
     start = api.position_ned_m()
     r.hold_start_ned_m, r.hold_max_deviation_m, t_start = start, 0.0, api.time_s
 
     def holding(m) -> bool:
+        climbed(m)
         if m.get_type() == "LOCAL_POSITION_NED":
             r.hold_max_deviation_m = max(r.hold_max_deviation_m, math.dist(start, (m.x, m.y, m.z)))
         return api.time_s - t_start >= hold_s
