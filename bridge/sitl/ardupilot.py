@@ -419,8 +419,10 @@ class ArduCopterProcess:
         speedup: float,
         mavlink: list[Endpoint] = (),
         home=DEFAULT_HOME,
+        extra_params: dict[str, float] | None = None,
     ) -> None:
         self.binary = Path(binary)
+        self.extra_params = dict(extra_params or {})  # loaded last, after the vehicle's file
         self.params = params
         self.instance = instance
         self.speedup = speedup
@@ -441,7 +443,11 @@ class ArduCopterProcess:
         self.folder = Path(tempfile.mkdtemp(prefix=f"arsquad-arducopter-{self.instance}-"))
         ours = self.folder / f"{self.params.name}.parm"
         ours.write_text(parameter_file_text(self.params))
-        cmd = arducopter_command(self.binary, [copter_parm, ours], self.instance, self.speedup, self.mavlink, self.home)
+        defaults = [copter_parm, ours]
+        if self.extra_params:
+            defaults.append(self.folder / "extra.parm")
+            defaults[-1].write_text("".join(f"{name} {float(value)!r}\n" for name, value in self.extra_params.items()))
+        cmd = arducopter_command(self.binary, defaults, self.instance, self.speedup, self.mavlink, self.home)
         with open(self.log_path, "wb") as log:
             self.proc = subprocess.Popen(cmd, cwd=self.folder, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         return self

@@ -7,7 +7,7 @@
 Listens on UDP 9002 + 10 * instance. With --arducopter it starts ArduCopter itself (JSON model,
 ArduPilot's copter.parm and our parameter file for the vehicle, -I instance) in a temporary
 folder, MAVLink on TCP 5760 + 10 * instance (SITL time starts once a client connects there) plus
-each --mavlink udpout URL, and stops it at exit. --print-params prints the parameter file.
+each --mavlink udpout URL, --param values after the vehicle's, and stops it at exit. --print-params prints the parameter file.
 """
 
 from __future__ import annotations
@@ -35,10 +35,24 @@ def add_parser(subs) -> argparse.ArgumentParser:
         "--mavlink", action="append", default=[], metavar="URL",
         help="extra MAVLink output of the started ArduCopter, udpout:HOST:PORT (repeatable, up to 2)",
     )  # fmt: skip
+    p.add_argument(
+        "--param", action="append", default=[], metavar="NAME=VALUE",
+        help="an ArduPilot parameter for the ArduCopter started, after the vehicle's file (repeatable)",
+    )  # fmt: skip
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s of wall time")
     p.add_argument("--print-params", action="store_true", help="print the ArduPilot parameter file and exit")
     p.set_defaults(func=cmd_ardupilot)
     return p
+
+
+def _name_value(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name.strip():
+            raise ValueError
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise UserError(f"--param {text!r}: expected NAME=VALUE with a number, e.g. SERVO_32_ENABLE=1") from None
 
 
 def _stop_on_sigterm(signum, frame) -> None:
@@ -62,12 +76,13 @@ def cmd_ardupilot(args: argparse.Namespace) -> int:
         raise UserError(f"--instance must be >= 0, got {args.instance}")
     try:
         mavlink = [parse_endpoint(u) for u in args.mavlink]
+        extra = dict(_name_value(text) for text in args.param)
         copter = None
         if args.arducopter:
-            copter = ap.ArduCopterProcess(args.arducopter, params, args.instance, args.speedup, mavlink)
+            copter = ap.ArduCopterProcess(args.arducopter, params, args.instance, args.speedup, mavlink, extra_params=extra)
             ap.arducopter_command(copter.binary, [], args.instance, args.speedup, mavlink)  # checks the options
-        elif args.mavlink:
-            raise UserError("--mavlink needs --arducopter (it sets the outputs of the ArduCopter started)")
+        elif args.mavlink or args.param:
+            raise UserError("--mavlink and --param need --arducopter (they set up the ArduCopter started)")
     except ValueError as e:
         raise UserError(str(e)) from None
 

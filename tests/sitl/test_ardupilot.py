@@ -309,7 +309,9 @@ def test_cli_prints_params_and_refuses_bad_options(capsys):
     assert ardupilot_cli.main(["--vehicle", "x500", "--print-params"]) == 0
     assert capsys.readouterr().out == ap.parameter_file_text(load_vehicle("x500"))
     assert ardupilot_cli.main(["--mavlink", "udpout:127.0.0.1:14550"]) == 2
-    assert "--mavlink needs --arducopter" in capsys.readouterr().err
+    assert "--mavlink and --param need --arducopter" in capsys.readouterr().err
+    assert ardupilot_cli.main(["--arducopter", "/x/arducopter", "--param", "SERVO_32_ENABLE"]) == 2
+    assert "expected NAME=VALUE" in capsys.readouterr().err
     args = ["--arducopter", "/nonexistent/arducopter", "--mavlink", "udpin:0.0.0.0:14550"]
     assert ardupilot_cli.main(args) == 2
     assert "use udpout:HOST:PORT" in capsys.readouterr().err

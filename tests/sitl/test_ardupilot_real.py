@@ -30,20 +30,26 @@ HOLD_TOLERANCE_M = 0.5
 
 @pytest.fixture
 def flight():
-    """ArduCopter on arsquad's x500: the physics server (a thread) and the ArduCopter process."""
+    """ArduCopter on arsquad's x500 (32-channel servo packets): the physics server (a thread), the
+    first servo packet it saw, and a MAVLink client on ArduCopter's TCP port."""
     binary = arducopter_binary()
     instance = free_ardupilot_instance()
     params = load_vehicle("x500")
     physics = ap.JsonPhysics(params)
     server = ap.JsonPhysicsServer(physics, ap.json_port(instance)).open()
-    thread = threading.Thread(target=server.serve, args=(time.monotonic() + 280.0, None, 0.05), daemon=True)
+    first_packets = []
+    copter = ap.ArduCopterProcess(binary, params, instance, SPEEDUP, extra_params={"SERVO_32_ENABLE": 1})
+
+    def on_first(packet, peer):
+        first_packets.append(packet)
+
+    thread = threading.Thread(target=server.serve, args=(time.monotonic() + 280.0, on_first, 0.05), daemon=True)
     thread.start()
-    copter = ap.ArduCopterProcess(binary, params, instance, SPEEDUP)
     client = None
     try:
         copter.start()
         client = ArduCopterClient(ap.mavlink_port(instance))
-        yield physics, server, copter, client
+        yield physics, server, first_packets, client
     finally:
         if client is not None:
             client.close()
@@ -57,13 +63,14 @@ def flight():
 
 
 def test_guided_takeoff_hold_and_land_on_our_x500(flight):
-    physics, server, copter, client = flight
+    physics, server, first_packets, client = flight
     client.wait(lambda: "HEARTBEAT" in client.last, 20.0, "HEARTBEAT")
     hb = client.last["HEARTBEAT"]
     assert (hb.autopilot, hb.type) == (3, 2)  # ArduPilot, quadrotor
     client.request_streams()
     client.wait(client.prearm_ok, 120.0, "pre-arm health (GPS fix, EKF position, PREARM_CHECK)")
     assert server.packets > 0 and server.bad_packets == 0
+    assert len(first_packets[0].pwm_us) == 32  # SERVO_32_ENABLE=1: the 32-channel packets (the CLI test sees 16)
     assert any("EKF3 IMU0 is using GPS" in t for t in client.texts)
     # home 1 m above sea level: the field elevation is set once, not reset every second (0 m)
     assert sum("Field Elevation Set" in t for t in client.texts) <= 1, client.texts
@@ -114,7 +121,7 @@ def test_cli_starts_arducopter_answers_and_stops_it():
         copter_pid = int(lines[1].split("(pid ")[1].split(",")[0])
         client = ArduCopterClient(ap.mavlink_port(instance))
         client.wait(lambda: "HEARTBEAT" in client.last, 20.0, "HEARTBEAT")
-        assert "first servo packet" in proc.stdout.readline()
+        assert "16 channels at 1200 Hz" in proc.stdout.readline()
         client.pump(1.0)
     finally:
         if client is not None:
