@@ -14,6 +14,8 @@ An airframe is a POSIX shell script PX4's rcS sources at boot (etc/init.d-posix/
   vehicle's own rate gains (rad/s^2 per rad/s) become PX4's: MC_ROLLRATE_P = p * Ixx / G_roll;
   attitude P gains a quarter of the rate P (the attitude loop four times slower than the rate
   loop); rate limits from the vehicle's max_rate_rad_s;
+- the landing speed MPC_LAND_SPEED: the dynamics' ground contact stops the vehicle within one
+  4 ms step, which the accelerometer reads as v / 4 ms; 0.5 m/s keeps that under PX4's 16 g range;
 - what airframe 10016 (none_iris) and px4-rc.mavlinksim set for an external simulator
   (PWM_MAIN_FUNCn = motor n, EKF2_GPS_DELAY, EKF2_MULTI_IMU, SENS_IMU_MODE), and what an
   RC-less offboard flight needs (COM_RCL_EXCEPT 4, NAV_RCL_ACT 0, NAV_DLL_ACT 0).
@@ -42,6 +44,11 @@ AIRFRAME_IDS = {"x500": 22101, "udacity": 22102, "crazyflie": 22103, "px4-sih": 
 GENERIC_AIRFRAME_ID = 22100
 ATTITUDE_TO_RATE_P = 0.25  # attitude P (1/s) as a share of the rate P (1/s)
 PWM_MOTOR_FUNCTION_1 = 101  # PX4 output function "Motor 1"
+IMU_PERIOD_US = 4000  # PX4 SITL's IMU (IMU_INTEG_RATE 250 Hz): one simulator step
+PX4_ACCEL_RANGE_M_S2 = 16 * 9.80665  # simulator_mavlink's accel FIFO range: PX4 clips beyond it
+# the dynamics stop a touchdown within one step, so the accelerometer reads v / step; above PX4's
+# range the clipped sample corrupts the EKF's height (measured: 0.7 m/s, 18 g, four bounces)
+LAND_SPEED_M_S = round(0.8 * PX4_ACCEL_RANGE_M_S2 * IMU_PERIOD_US * 1e-6, 2)
 ARM_MATCH_CHORD = 2 * math.sin(math.radians(30.0) / 2)  # arms up to 30 deg apart match (a quad's are 90 apart)
 
 
@@ -173,6 +180,7 @@ def airframe_params(params: VehicleParams) -> list[tuple[str, float | int, str]]
     out += [
         ("THR_MDL_FAC", 1.0, "thrust ~ (fraction of max rotor speed)^2"),
         ("MPC_THR_HOVER", params.hover_collective_thrust, "1 / thrust-to-weight"),
+        ("MPC_LAND_SPEED", LAND_SPEED_M_S, "m/s: the touchdown stays within PX4's accel range"),
     ]
     axes = (("ROLL", "ROLLRATE", 0), ("PITCH", "PITCHRATE", 1), ("YAW", "YAWRATE", 2))
     for att, rate, a in axes:

@@ -32,13 +32,13 @@ from arsquad.sim.vehicle import VehicleParams
 from bridge import geo
 from bridge.messages import truth_ned_frd
 from bridge.sitl import px4_messages as pm
+from bridge.sitl.px4_airframe import IMU_PERIOD_US as STEP_US  # PX4's IMU period in SITL
 from bridge.sitl.px4_airframe import MotorMap
 from bridge.sitl.px4_sensors import SensorNoise, gps_fix, imu_baro
 
 log = logging.getLogger("bridge.sitl.px4")
 
 SIMULATOR_PORT = 4560  # PX4 instance N connects to 4560 + N
-STEP_US = 4000  # PX4's IMU period in SITL (IMU_INTEG_RATE 250)
 MAG_BARO_EVERY = 5  # steps: 50 Hz
 GPS_EVERY = 25  # steps: 10 Hz
 SIM_SYSID = 1
