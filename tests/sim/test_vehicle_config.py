@@ -19,7 +19,7 @@ from arsquad.config import ConfigError
 from arsquad.sim.vehicle import VehicleParams, load_vehicle, vehicle_names
 
 PRESET_DIR = Path(arsquad.__file__).parent / "configs" / "vehicles"
-PRESETS = ("crazyflie", "udacity", "x500")
+PRESETS = ("ardupilot-quad", "crazyflie", "px4-sih", "udacity", "x500")
 
 
 def test_preset_names():
