@@ -112,3 +112,40 @@ def test_lockstep_exchange_with_a_scripted_px4():
     arrival = {m.time_usec: t for t, m in px4.received if m.get_type() == "HIL_SENSOR"}
     assert arrival[STEP_US * (SKIP_STEP + 2)] - arrival[STEP_US * (SKIP_STEP + 1)] == pytest.approx(0.3, abs=0.15)
     assert sim.armed and sim.position_enu_m[2] > 0.0
+
+
+def test_the_verb_serves_a_px4_that_connects_and_paces_at_speed():
+    import re
+    import subprocess
+    import sys
+
+    from tests.real_autopilots import free_px4_instance
+
+    instance = free_px4_instance()
+    cmd = [sys.executable, "-m", "arsquad.cli", "sitl", "px4", "--vehicle", "x500", "--instance", str(instance),
+           "--speed", "2", "--duration", "1", "--connect-timeout", "60"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        waiting = proc.stdout.readline()
+        assert f"waiting for PX4 on tcp 127.0.0.1:{4560 + instance}" in waiting, waiting
+        px4 = FakePx4(4560 + instance, motor=0.0)
+        steps = 0
+        try:
+            while (sensor := px4.next_sensor(5.0)) is not None:
+                px4.answer(sensor.time_usec)
+                steps += 1
+        except AssertionError:  # the verb hung up after --duration
+            pass
+        finally:
+            px4.sock.close()
+        out = proc.communicate(timeout=30)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+    assert proc.returncode == 0, out
+    assert "PX4 connected from 127.0.0.1" in out
+    summary = re.search(r"(\d+) steps, ([\d.]+) s simulated in ([\d.]+) s wall .* ended: duration", out)
+    assert summary, out
+    assert int(summary[1]) == 250 and steps == 250  # 1 s of 4 ms steps, every one answered
+    assert 0.4 <= float(summary[3]) <= 1.5  # --speed 2: 1 s simulated in about 0.5 s
