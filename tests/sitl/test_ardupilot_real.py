@@ -21,7 +21,7 @@ from arsquad.sim.layout import S
 from arsquad.sim.vehicle import load_vehicle
 from bridge.sitl import ardupilot as ap
 from tests.real_autopilots import ROOT, arducopter_binary, free_ardupilot_instance
-from tests.sitl.ardupilot_side import ArduCopterClient
+from tests.sitl.ardupilot_side import ArduCopterClient, mav
 
 SPEEDUP = 50  # an upper bound: in lockstep ArduCopter runs as fast as the replies come
 HOLD_S = 10.0  # simulated seconds of GUIDED position hold checked
@@ -107,7 +107,8 @@ def test_guided_takeoff_hold_and_land_on_our_x500(flight):
 
 def test_cli_starts_arducopter_answers_and_stops_it():
     """`arsquad sitl ardupilot --arducopter PATH`: a line at the first servo packet (once a client
-    is on ArduCopter's TCP port), and at SIGTERM ArduCopter stopped, a summary printed."""
+    is on ArduCopter's TCP port), a reboot seen as a restart, and at SIGTERM ArduCopter stopped
+    and a summary printed."""
     binary = arducopter_binary()
     instance = free_ardupilot_instance()
     cmd = [sys.executable, "-m", "bridge.sitl.ardupilot_cli", "--vehicle", "x500",
@@ -123,12 +124,19 @@ def test_cli_starts_arducopter_answers_and_stops_it():
         client.wait(lambda: "HEARTBEAT" in client.last, 20.0, "HEARTBEAT")
         assert "16 channels at 1200 Hz" in proc.stdout.readline()
         client.pump(1.0)
+        # a reboot restarts SITL in the same process: frame_count starts again, the physics resets
+        client.link.mav.command_long_send(1, 1, mav.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 1, 0, 0, 0, 0, 0, 0)
+        client.pump(1.0)
+        client.close()
+        client = ArduCopterClient(ap.mavlink_port(instance))
+        client.wait(lambda: "HEARTBEAT" in client.last, 20.0, "HEARTBEAT after the reboot")
+        client.pump(1.0)
     finally:
         if client is not None:
             client.close()
         os.kill(proc.pid, signal.SIGTERM)
         out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out
-    assert "frames" in out and "0 bad packets" in out, out
+    assert "frames" in out and "1 restarts, 0 bad packets" in out, out
     with pytest.raises(ProcessLookupError):
         os.kill(copter_pid, 0)  # ArduCopter is gone
