@@ -20,6 +20,9 @@ PREARM_CHECK = 0x10000000  # SYS_STATUS health bit: PX4's pre-arm checks pass
 PX4_MAIN_AUTO = 4
 PX4_SUB_TAKEOFF, PX4_SUB_LOITER, PX4_SUB_LAND = 2, 3, 6
 LANDED_ON_GROUND = 1
+# ESTIMATOR_STATUS flags of a full solution: attitude, horizontal and vertical velocity,
+# horizontal position (relative and absolute), vertical position (absolute)
+EKF_SOLUTION = 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20
 
 
 class Px4Api:
@@ -35,6 +38,11 @@ class Px4Api:
         self.conn = mavutil.mavlink_connection(self.url, source_system=self.sysid, source_component=self.compid)
         if self.conn.wait_heartbeat(timeout=timeout_s) is None:
             raise TimeoutError(f"no PX4 heartbeat on {self.url} within {timeout_s} s")
+        # the EKF's solution flags at 2 Hz (PX4 answers with an ACK, read by later waits)
+        self.conn.mav.command_long_send(
+            self.conn.target_system, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            mavutil.mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 500_000, 0, 0, 0, 0, 0,
+        )  # fmt: skip
 
     def close(self) -> None:
         if self.conn is not None:
@@ -106,6 +114,7 @@ class FlightReport:
     """Wall seconds since `t0_wall` of each milestone, and the hold's figures (PX4's estimate)."""
 
     armable_wall_s: float = math.nan
+    ekf_flags: int = 0  # ESTIMATOR_STATUS flags when armable (0: none received)
     armed_wall_s: float = math.nan
     climbed_wall_s: float = math.nan  # reached `climb_to_m`
     hold_start_ned_m: tuple = ()
@@ -126,6 +135,8 @@ def fly_takeoff_hold_land(
     wall = lambda: time.monotonic() - t0_wall  # noqa: E731
     api.wait_armable(timeout_s)
     r.armable_wall_s = wall()
+    status = api.last.get("ESTIMATOR_STATUS")
+    r.ekf_flags = status.flags if status is not None else 0
     if api.arm() != 0:
         raise RuntimeError("PX4 refused to arm")
     r.armed_wall_s = wall()

@@ -3,6 +3,7 @@ initialises (pre-arm checks pass), PX4 arms, takes off (AUTO.TAKEOFF), holds (AU
 0.5 m for 10 s of simulated time, lands and disarms; the verb prints its lines and stops PX4."""
 
 import math
+import os
 import re
 import signal
 import subprocess
@@ -11,7 +12,7 @@ import time
 
 import pytest
 
-from bridge.sitl.px4_client import Px4Api, fly_takeoff_hold_land
+from bridge.sitl.px4_client import EKF_SOLUTION, Px4Api, fly_takeoff_hold_land
 from tests.real_autopilots import free_px4_instance, px4_binary
 
 TAKEOFF_ALT_M = 5.0
@@ -54,6 +55,10 @@ def test_px4_flies_takeoff_hold_land_on_arsquads_x500():
     assert proc.returncode == 0, out
     lines = out.splitlines()
     assert any(line.startswith("arsquad sitl px4: PX4 connected") for line in lines), out
+    # PX4 stopped and its instance released
+    pid = int(re.search(r"started PX4 \(pid (\d+),", out)[1])
+    assert not os.path.exists(f"/proc/{pid}") and not os.path.exists(f"/tmp/px4_lock-{instance}")
+    assert report.ekf_flags & EKF_SOLUTION == EKF_SOLUTION, f"EKF flags {report.ekf_flags:#x}"
     assert report.hold_sim_s >= 10.0
     assert -report.hold_start_ned_m[2] == pytest.approx(TAKEOFF_ALT_M, abs=0.5)
     assert report.hold_max_deviation_m < 0.5, report
