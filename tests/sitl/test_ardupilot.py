@@ -86,7 +86,12 @@ def _plus_vehicle():
     return dataclasses.replace(load_vehicle("udacity"), name="plus-ardupilot", rotor_spin=(-1, -1, 1, 1))
 
 
-VEHICLES = {"x500": (lambda: load_vehicle("x500"), 1), "plus": (_plus_vehicle, 0), "udacity": (lambda: load_vehicle("udacity"), 6)}
+VEHICLES = {
+    "x500": (lambda: load_vehicle("x500"), 1),
+    "plus": (_plus_vehicle, 0),
+    "ardupilot-quad": (lambda: load_vehicle("ardupilot-quad"), 0),  # ArduCopter's own SITL quad
+    "udacity": (lambda: load_vehicle("udacity"), 6),
+}
 
 
 @pytest.mark.parametrize("which", list(VEHICLES))
