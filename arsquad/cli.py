@@ -316,13 +316,13 @@ def _add_sweep(sub) -> None:
 
 
 def _add_sim(sub) -> None:
-    from bridge.sim_cli import add_parser  # MAVLink lives in bridge/; loaded when the parser is built
+    from bridge.autopilot.cli import add_parser  # MAVLink lives in bridge/; loaded when the parser is built
 
     add_parser(sub)
 
 
 def _add_fly(sub) -> None:
-    from bridge.pilot_cli import add_parser
+    from bridge.pilot.cli import add_parser
 
     add_parser(sub)
 

@@ -1,9 +1,8 @@
-"""All MAVLink of arsquad: the built-in simulator as a PX4-like flight controller (`arsquad sim`).
-
-The vehicle wraps the one dynamics function of `arsquad.sim`; it never subclasses it and its
-constructors open no sockets. The pure parts (mode encoding, parameters, telemetry encoding,
-the position controller, geodesy, battery) are functions over plain values; `vehicle` is the
-stateful shell (clock, modes, failsafes, missions) and `server` the loop that owns the sockets.
+"""All MAVLink of arsquad, in three roles (bridge/README.md): `autopilot` (arsquad's own PX4-like
+flight controller, `arsquad sim`), `pilot` (the policy pilot, `arsquad fly`) and `sitl`
+(arsquad's physics under a real autopilot's SITL). They share this top level (links, endpoints,
+PX4 mode encoding, geodesy, the message encoding at the NED/FRD boundary) and never import each
+other.
 
 Import this package's modules only after `MAVLINK20=1` is in the environment if you also use
 pymavlink's mavutil; the bridge itself always speaks MAVLink 2 (pymavlink's v20 common dialect).

@@ -20,7 +20,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from arsquad.sim import frames
 from arsquad.sim.layout import S
 from bridge import geo
-from bridge.battery import BatterySpec, BatteryState
 from bridge.modes import Mode, base_mode_flags, encode_custom_mode
 
 UINT16_MAX = 65535
@@ -29,7 +28,7 @@ INT32_MAX = 2**31 - 1
 EARTH_FIELD_NED_GAUSS = np.array([0.21, 0.015, 0.42])  # mid-latitude field, as PX4 SITL's default
 SEA_LEVEL_PRESSURE_HPA = 1013.25
 
-# what this vehicle says about itself in AUTOPILOT_VERSION (bridge/README.md, "Detecting arsquad")
+# what this vehicle says about itself in AUTOPILOT_VERSION (bridge/autopilot/README.md, "Detecting arsquad")
 VENDOR_ID = 0x4152  # "AR"
 PRODUCT_ID = 0x5351  # "SQ"
 FLIGHT_CUSTOM_VERSION = b"arsquad\x00"  # 8 bytes; PX4 puts its git hash here
@@ -44,25 +43,6 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-)
-# the sensors and controllers SYS_STATUS reports present, enabled and (unless crashed) healthy;
-# MAVSDK's health: gyro/accel/mag bits -> calibration ok, GPS -> global (and local) position ok,
-# PREARM_CHECK -> armable
-SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
-    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    | mavlink.MAV_SYS_STATUS_AHRS
-    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
 
 
@@ -226,18 +206,6 @@ def highres_imu(t: Truth, origin: geo.Origin) -> mavlink.MAVLink_highres_imu_mes
     )  # fmt: skip
 
 
-def sys_status(
-    healthy: bool, battery_spec: BatterySpec, battery: BatteryState, load_permille: int, comm_errors: int
-) -> mavlink.MAVLink_sys_status_message:
-    health = SENSORS if healthy else SENSORS & ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
-    voltage = battery.voltage_v if math.isfinite(battery.voltage_v) else 0.0
-    return mavlink.MAVLink_sys_status_message(
-        SENSORS, SENSORS, health, max(0, min(1000, load_permille)), int(round(voltage * 1000.0)),
-        int(round(battery.current_a * 100.0)), int(round(battery.remaining(battery_spec) * 100.0)),
-        0, min(comm_errors, UINT16_MAX), 0, 0, 0, 0, 0, 0, 0,
-    )  # fmt: skip
-
-
 def extended_sys_state(landed_state: int) -> mavlink.MAVLink_extended_sys_state_message:
     return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, landed_state)
 
@@ -261,26 +229,6 @@ def actuator_output_status(t: Truth) -> mavlink.MAVLink_actuator_output_status_m
     """The four rotor speeds as fractions of the maximum (0..1), outputs 0-3 active."""
     actuator = [float(f) for f in t.rotor_fraction] + [0.0] * 28
     return mavlink.MAVLink_actuator_output_status_message(t.time_us, 0b1111, actuator)
-
-
-def battery_status(spec: BatterySpec, battery: BatteryState) -> mavlink.MAVLink_battery_status_message:
-    remaining = battery.remaining(spec)
-    voltage = battery.voltage_v if math.isfinite(battery.voltage_v) else 0.0
-    cells = [UINT16_MAX] * 10
-    for i in range(min(spec.n_cells, 10)):
-        cells[i] = int(round(voltage / spec.n_cells * 1000.0))
-    time_left = int(remaining * spec.capacity_mah * 3.6 / battery.current_a) if battery.current_a > 0 else 0
-    charge_state = (
-        mavlink.MAV_BATTERY_CHARGE_STATE_OK if remaining > 0.15
-        else mavlink.MAV_BATTERY_CHARGE_STATE_LOW if remaining > 0.07
-        else mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL
-    )  # fmt: skip
-    return mavlink.MAVLink_battery_status_message(
-        0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, INT16_MAX, cells,
-        int(round(battery.current_a * 100.0)), int(round(battery.consumed_mah)),
-        int(round(battery.energy_j / 100.0)), int(round(remaining * 100.0)), time_left, charge_state,
-        [0, 0, 0, 0], 0, 0,
-    )  # fmt: skip
 
 
 def system_time(unix_us: int, t_us: int) -> mavlink.MAVLink_system_time_message:

@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from arsquad.ars.evaluate import policy_spec  # noqa: E402
 from arsquad.ars.policy import load  # noqa: E402
-from bridge.pilot import Pilot, PilotConfig  # noqa: E402
+from bridge.pilot.pilot import Pilot, PilotConfig  # noqa: E402
 from tests.pilot.sim_helpers import free_udp_port  # noqa: E402
 
 

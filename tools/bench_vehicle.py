@@ -10,7 +10,7 @@
 2. Real time (speed factor 1): every message the vehicle sends for --seconds; printed: measured
    rate against the configured one (from arrival times, first to last), and the CPU the vehicle
    process used (/proc/<pid>/stat), as a share of one core.
-The vehicle runs as its own process (`python -m bridge.sim_cli`), as a user would run it.
+The vehicle runs as its own process (`python -m bridge.autopilot.cli`), as a user would run it.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class Client:
 
 
 def start_vehicle(port: int, *args: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "bridge.sim_cli", "--mavlink", f"udpout:127.0.0.1:{port}", *args]
+    cmd = [sys.executable, "-m", "bridge.autopilot.cli", "--mavlink", f"udpout:127.0.0.1:{port}", *args]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     line = p.stdout.readline()
     if "arsquad sim: sysid" not in line:

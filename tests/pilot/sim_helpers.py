@@ -1,5 +1,5 @@
 """Helpers for the pilot tests (and tools/bench_pilot.py): free ports, `arsquad sim` as a
-subprocess (always stopped). Not a conftest: tests/bridge has the `conftest` module name."""
+subprocess (always stopped). Not a conftest: tests/autopilot has the `conftest` module name."""
 
 from __future__ import annotations
 

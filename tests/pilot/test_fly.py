@@ -14,7 +14,9 @@ from arsquad.sim.dynamics import make_state
 from arsquad.sim.vehicle import load_vehicle
 from arsquad.tasks import episode, rollout
 from arsquad.tasks.config import load_task
-from bridge.pilot import Pilot, PilotConfig, PilotError, SafetyLimits
+from bridge.pilot.link import PilotError
+from bridge.pilot.pilot import Pilot, PilotConfig
+from bridge.pilot.safety import SafetyLimits
 from tests.pilot.sim_helpers import ROOT, free_udp_port, sim_process
 
 POLICIES = ROOT / "policies"
@@ -97,9 +99,9 @@ def test_geofence_trip_hands_back_to_hold():
 def test_motors_policy_is_refused_where_only_ctbr_flies(monkeypatch):
     """On an autopilot that is not arsquad's (here: its AUTOPILOT_VERSION hidden), a motors
     policy is refused before arming with a clear reason."""
-    import bridge.pilot as pilot_mod
+    import bridge.pilot.identify as identify
 
-    monkeypatch.setattr(pilot_mod, "is_arsquad_autopilot", lambda version: False)
+    monkeypatch.setattr(identify, "is_arsquad_autopilot", lambda version: False)
     policy = load(POLICIES / "hover-x500-motors.yaml")
     port = free_udp_port()
     with sim_process(port):

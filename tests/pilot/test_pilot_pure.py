@@ -8,10 +8,13 @@ from arsquad.sim import dynamics, frames
 from arsquad.sim.control import action_to_command
 from arsquad.sim.layout import C, S
 from arsquad.sim.vehicle import load_vehicle
-from bridge import messages, setpoints
-from bridge.pilot import (PilotError, SafetyLimits, checked_action, is_arsquad_autopilot, param_value,
-                          pymavlink_url, safety_trip, setpoint_message, state_from_telemetry,
-                          supported_controls)  # fmt: skip
+from bridge import messages
+from bridge.autopilot import setpoints
+from bridge.pilot.identify import is_arsquad_autopilot, supported_controls
+from bridge.pilot.link import PilotError, pymavlink_url
+from bridge.pilot.safety import SafetyLimits, safety_trip
+from bridge.pilot.setpoint import checked_action, setpoint_message
+from bridge.pilot.telemetry import param_value, state_from_telemetry
 
 
 def wire(msg, src=(1, 1)):

@@ -7,7 +7,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from arsquad.ars.policy import load
 from arsquad.sim.vehicle import load_vehicle
 from arsquad.tasks.config import load_task
-from bridge.pilot import PILOT_COMPID, PILOT_SYSID, Pilot, PilotConfig, PilotError
+from bridge.pilot.link import PILOT_COMPID, PILOT_SYSID, PilotError
+from bridge.pilot.pilot import Pilot, PilotConfig
 from tests.pilot.sim_helpers import ROOT, free_udp_port
 from tests.pilot.px4_side import Px4Side
 

@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from arsquad.sim import frames
 from arsquad.sim.layout import C, S
 from bridge import geo
-from bridge import position_control as pc
+from bridge.autopilot import position_control as pc
 
 MAX_POSITION_M = 1e5
 MAX_SPEED_M_S = 50.0

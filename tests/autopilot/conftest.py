@@ -24,8 +24,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from arsquad.sim.vehicle import load_vehicle
 from bridge.links import Endpoint, decode_datagram
-from bridge.server import Server, VehicleRunner
-from bridge.vehicle import Vehicle, VehicleConfig
+from bridge.autopilot.server import Server, VehicleRunner
+from bridge.autopilot.vehicle import Vehicle, VehicleConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
@@ -272,11 +272,11 @@ def stop_process(p: subprocess.Popen) -> None:
 
 @contextlib.contextmanager
 def subprocess_vehicle(*args: str, ready_timeout: float = 30.0, count: int = 1):
-    """`python -m bridge.sim_cli ARGS` as a subprocess; yields the Popen once `count` vehicles
+    """`python -m bridge.autopilot.cli ARGS` as a subprocess; yields the Popen once `count` vehicles
     said they are ready (.ready_lines). Stopped with SIGTERM (then killed) on exit; all its
     output is then in .output."""
     p = subprocess.Popen(
-        [PYTHON, "-m", "bridge.sim_cli", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        [PYTHON, "-m", "bridge.autopilot.cli", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
         text=True, env={**os.environ, "MAVLINK20": "1"},
     )  # fmt: skip
     reader = LineReader(p)

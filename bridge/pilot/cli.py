@@ -36,7 +36,9 @@ def add_parser(sub) -> None:
 def cmd_fly(args: argparse.Namespace) -> int:
     from arsquad.ars.evaluate import policy_spec
     from arsquad.ars.policy import load
-    from bridge.pilot import DEFAULT_CONNECT, Pilot, PilotConfig, PilotError, SafetyLimits
+    from bridge.pilot.link import DEFAULT_CONNECT, PilotError
+    from bridge.pilot.pilot import Pilot, PilotConfig
+    from bridge.pilot.safety import SafetyLimits
 
     policy = load(args.policy)
     if args.duration <= 0:
@@ -90,7 +92,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bridge.pilot_cli")
+    parser = argparse.ArgumentParser(prog="python -m bridge.pilot.cli")
     sub = parser.add_subparsers(dest="verb", required=True)
     add_parser(sub)
     args = parser.parse_args(["fly", *(argv if argv is not None else sys.argv[1:])])

@@ -214,7 +214,7 @@ def test_mission_handshakes_over_the_wire(held):
     gcs.mav.mission_item_int_send(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 1, 1, 0, 1, 0, NAN, *items[0][1:], 0)
     assert gcs.wait("MISSION_ACK", 2.0).type == 0
     gcs.mav.mission_clear_all_send(1, 1, 0)
-    assert gcs.wait("MISSION_ACK", 2.0).type == 0 and held.vehicle.missions.plan == ()
+    assert gcs.wait("MISSION_ACK", 2.0).type == 0 and held.vehicle.mission_server.plan == ()
 
 
 def test_modes_and_takeoff_land_over_the_wire():

@@ -4,7 +4,7 @@
                 [--lockstep] [--control-period 0.02] [--home-lat .. --home-lon .. --home-alt ..]
                 [--start-task hover] [--mode AUTO.LOITER] [--param NAME=VALUE ...] [--duration S]
 
-Also `python -m bridge.sim_cli ...` (the same options). It prints one line per vehicle once its
+Also `python -m bridge.autopilot.cli ...` (the same options). It prints one line per vehicle once its
 links are open, runs until interrupted (SIGINT, SIGTERM) or for --duration seconds, then prints
 what bad input each vehicle dropped.
 """
@@ -24,7 +24,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "sim",
         help="run the simulator as a PX4-like MAVLink vehicle",
-        description="Run the built-in simulator as PX4-like MAVLink vehicles (see bridge/README.md).",
+        description="Run the built-in simulator as PX4-like MAVLink vehicles (see bridge/autopilot/README.md).",
     )
     add_arguments(p)
     p.set_defaults(func=cmd_sim)
@@ -67,8 +67,8 @@ def build_vehicles(args: argparse.Namespace):
     from arsquad.sim.vehicle import load_vehicle
     from bridge import geo
     from bridge.modes import parse_mode_name
-    from bridge.server import VehicleRunner
-    from bridge.vehicle import Vehicle, VehicleConfig
+    from bridge.autopilot.server import VehicleRunner
+    from bridge.autopilot.vehicle import Vehicle, VehicleConfig
 
     if args.count < 1:
         raise _Usage(f"--count must be >= 1, got {args.count}")
@@ -122,7 +122,7 @@ def build_vehicles(args: argparse.Namespace):
 def cmd_sim(args: argparse.Namespace) -> int:
     """Run the vehicles; exit code 0 when stopped, 2 on a usage error."""
     from arsquad.config import ConfigError
-    from bridge.server import Server
+    from bridge.autopilot.server import Server
 
     logging.basicConfig(level=getattr(logging, args.log_level), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
@@ -156,12 +156,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bridge.sim_cli")
+    parser = argparse.ArgumentParser(prog="python -m bridge.autopilot.cli")
     sub = parser.add_subparsers(dest="verb")
     add_parser(sub)
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] != "sim":
-        argv = ["sim", *argv]  # `python -m bridge.sim_cli --count 2` works as well as `... sim --count 2`
+        argv = ["sim", *argv]  # `python -m bridge.autopilot.cli --count 2` works as well as `... sim --count 2`
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -231,3 +231,15 @@ class ParamStore:
         """A fresh store whose named parameters default to new values (the rest unchanged)."""
         specs = [dataclasses.replace(s, default=defaults[s.name]) if s.name in defaults else s for s in self.specs]
         return ParamStore(specs)
+
+
+def physics_steps(control_period_s: float, vehicle: VehicleParams) -> int:
+    """Physics steps in one control period; ValueError unless the period is a whole multiple."""
+    ratio = control_period_s * vehicle.physics_rate_hz
+    k = int(round(ratio))
+    if k < 1 or abs(ratio - k) > 1e-6:
+        raise ValueError(
+            f"control period {control_period_s} s is not a whole multiple of the physics step "
+            f"{vehicle.physics_dt_s} s of vehicle {vehicle.name!r}"
+        )
+    return k

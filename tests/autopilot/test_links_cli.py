@@ -16,23 +16,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from arsquad.sim import dynamics
 from arsquad.sim.vehicle import load_vehicle
-from bridge import sim_cli
-from bridge.links import Endpoint, parse_endpoint, vehicle_endpoints
-from bridge.server import Server, VehicleRunner
-
-
-def test_urls_and_px4_sitl_ports():
-    assert parse_endpoint("udpout:127.0.0.1:14540") == Endpoint("udpout", "127.0.0.1", 14540)
-    assert parse_endpoint("udpin://:14550") == Endpoint("udpin", "127.0.0.1", 14550)  # loopback by default
-    assert parse_endpoint("udp:0.0.0.0:1234") == Endpoint("udpin", "0.0.0.0", 1234)  # only when named
-    assert parse_endpoint("tcpin:5760").kind == "tcpin" and parse_endpoint("tcp://10.0.0.2:5760").host == "10.0.0.2"
-    for bad in ("serial:/dev/ttyUSB0", "udpout:127.0.0.1", "udpout:host:99999", "nonsense"):
-        with pytest.raises(ValueError):
-            parse_endpoint(bad)
-    assert [e.url for e in vehicle_endpoints(None, 0)] == ["udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"]
-    # instance i: the API port + i; the ground-station port is shared, as in PX4 SITL
-    assert [e.url for e in vehicle_endpoints(None, 2)] == ["udpout:127.0.0.1:14542", "udpout:127.0.0.1:14550"]
-    assert [e.url for e in vehicle_endpoints(["udpout::30000", "tcpin::31000"], 3)] == ["udpout:127.0.0.1:30003", "tcpin:127.0.0.1:31003"]
+from bridge.autopilot import cli as sim_cli
+from bridge.autopilot.server import Server, VehicleRunner
+from bridge.links import Endpoint
 
 
 def _serve(endpoint: Endpoint):
@@ -89,14 +75,14 @@ def test_sim_verb_registers_on_a_parent_parser():
      (["--sysid", "255", "--count", "2"], "sysids")],
 )  # fmt: skip
 def test_sim_cli_usage_errors_exit_2(argv, message):
-    p = subprocess.run([PYTHON, "-m", "bridge.sim_cli", *argv], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    p = subprocess.run([PYTHON, "-m", "bridge.autopilot.cli", *argv], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and message in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
 
 
 def test_sim_cli_runs_for_a_duration_and_reports():
     port = free_ports(1)
     t0 = time.monotonic()
-    p = subprocess.run([PYTHON, "-m", "bridge.sim_cli", "--mavlink", f"udpout:127.0.0.1:{port}", "--duration", "1.5"],
+    p = subprocess.run([PYTHON, "-m", "bridge.autopilot.cli", "--mavlink", f"udpout:127.0.0.1:{port}", "--duration", "1.5"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
     assert p.returncode == 0 and time.monotonic() - t0 < 30
     assert f"sysid 1 x500 on udpout:127.0.0.1:{port}" in p.stdout and "no bad input" in p.stdout
@@ -154,8 +140,8 @@ def test_lockstep_over_the_wire_follows_setpoints_only():
 
 
 def test_bridge_imports_no_envs_trainer_or_viewers():
-    code = ("import json, sys; import bridge.sim_cli, bridge.server, bridge.vehicle; "
-            "bridge.sim_cli.build_vehicles; print(json.dumps(sorted(sys.modules)))")  # fmt: skip
+    code = ("import json, sys; import bridge.autopilot.cli, bridge.autopilot.server, bridge.autopilot.vehicle; "
+            "bridge.autopilot.cli.build_vehicles; print(json.dumps(sorted(sys.modules)))")  # fmt: skip
     out = subprocess.run([PYTHON, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120, check=True)
     loaded = set(json.loads(out.stdout))
     bad = [m for m in ("arsquad.envs", "arsquad.ars", "arsquad.viz", "rerun", "matplotlib", "mavsdk_grpc") if m in loaded]
@@ -165,7 +151,7 @@ def test_bridge_imports_no_envs_trainer_or_viewers():
 
 def test_sim_verb_loads_no_mavlink_until_it_runs():
     """`arsquad` builds every verb's parser: registering `sim` must stay light (no pymavlink)."""
-    code = ("import argparse, json, sys; import bridge.sim_cli as c; p = argparse.ArgumentParser(); "
+    code = ("import argparse, json, sys; import bridge.autopilot.cli as c; p = argparse.ArgumentParser(); "
             "c.add_parser(p.add_subparsers()); print(json.dumps(sorted(sys.modules)))")  # fmt: skip
     out = subprocess.run([PYTHON, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120, check=True)
     loaded = set(json.loads(out.stdout))

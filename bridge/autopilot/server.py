@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass
 
 from bridge.links import Endpoint, Link
-from bridge.vehicle import COMPONENT_ID, Vehicle
+from bridge.autopilot.vehicle import COMPONENT_ID, Vehicle
 
 log = logging.getLogger("bridge.server")
 

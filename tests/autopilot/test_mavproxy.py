@@ -18,7 +18,7 @@ MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 def test_mavproxy_fetches_the_parameter_list(tmp_path):
     port = free_ports(1)
     with subprocess_vehicle("--mavlink", f"udpout:127.0.0.1:{port}", "--param", "COM_OBL_RC_ACT=3", "--param", "MIS_TAKEOFF_ALT=4.5"):
-        from bridge.params import ParamStore, default_specs
+        from bridge.autopilot.params import ParamStore, default_specs
         from arsquad.sim.vehicle import load_vehicle
 
         n_params = len(ParamStore(default_specs(load_vehicle("x500"))))

@@ -16,7 +16,7 @@ from arsquad.sim.layout import S
 from arsquad.sim.vehicle import load_vehicle
 from bridge import geo
 from bridge.modes import Mode, encode_custom_mode
-from bridge.vehicle import FAILSAFE_ACTIONS
+from bridge.autopilot.commander import FAILSAFE_ACTIONS
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED = (
     mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED,
@@ -72,7 +72,7 @@ def stream(veh, sp, seconds, rate_hz=20.0):
 
 def param_set(veh, name, value, ptype=None):
     spec = veh.params.spec(name)
-    from bridge.params import MAV_TYPE_OF, encode_value
+    from bridge.autopilot.params import MAV_TYPE_OF, encode_value
 
     ptype = MAV_TYPE_OF[spec.type] if ptype is None else ptype
     out = send(veh, mavlink.MAVLink_param_set_message(1, 1, name.encode(), encode_value(value, spec.type), ptype))
@@ -82,7 +82,7 @@ def param_set(veh, name, value, ptype=None):
 # ---- identity and commands ----------------------------------------------------------------------
 def test_boots_disarmed_in_hold_on_the_ground():
     veh = make_vehicle()
-    hb = veh._builders[mavlink.MAVLINK_MSG_ID_HEARTBEAT]()
+    hb = veh.telemetry.builders[mavlink.MAVLINK_MSG_ID_HEARTBEAT]()
     assert hb.custom_mode == encode_custom_mode(Mode.AUTO_LOITER) and hb.system_status == mavlink.MAV_STATE_STANDBY
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and veh.landed
     assert veh.landed_state() == mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -181,7 +181,7 @@ def test_a_crash_blocks_arming():
     veh = make_vehicle(initial_state=dynamics.hover_state(v, position_enu_m=(0, 0, 5.0))[0])  # disarmed in the air
     assert run_sim(veh, 5.0, lambda v: v.state[S.CRASHED] > 0.5)
     run_sim(veh, 0.1)
-    assert veh.crash_reported and command(veh, ARM, 1)[0] == TEMP_REJECTED
+    assert veh.commander.crash_reported and command(veh, ARM, 1)[0] == TEMP_REJECTED
 
 
 def test_held_start_is_frozen_until_armed():
@@ -321,7 +321,7 @@ def test_offboard_loss_takes_com_obl_rc_act(action):
     param_set(veh, "COM_OF_LOSS_T", 0.5)
     into_offboard(veh, pos_sp(0, 0, -10))
     stream(veh, pos_sp(0, 0, -10), 2.0)
-    t_last = veh.last_setpoint_s
+    t_last = veh.offboard.last_setpoint_s
     assert run_sim(veh, 3.0, lambda v: v.mode is not Mode.OFFBOARD or not v.armed)
     assert veh.t_s - t_last == pytest.approx(0.5, abs=veh.control_period_s + 1e-9)  # after COM_OF_LOSS_T
     expected = FAILSAFE_ACTIONS[action]
@@ -525,7 +525,7 @@ def upload(veh, items, src=(255, 190)):
 def test_mission_upload_download_clear():
     veh = make_vehicle()
     items = mission_items(veh, [(10, 0, -5), (10, 10, -5)])
-    assert upload(veh, items) == mavlink.MAV_MISSION_ACCEPTED and len(veh.missions.plan) == 3
+    assert upload(veh, items) == mavlink.MAV_MISSION_ACCEPTED and len(veh.mission_server.plan) == 3
     (count,) = send(veh, mavlink.MAVLink_mission_request_list_message(1, 1, 0))
     assert count.get_type() == "MISSION_COUNT" and count.count == 3
     for item in items:
@@ -536,7 +536,7 @@ def test_mission_upload_download_clear():
     (fence,) = send(veh, mavlink.MAVLink_mission_request_list_message(1, 1, mavlink.MAV_MISSION_TYPE_FENCE))
     assert fence.count == 0
     acks = [m for m in send(veh, mavlink.MAVLink_mission_clear_all_message(1, 1, 0)) if m.get_type() == "MISSION_ACK"]
-    assert acks[0].type == mavlink.MAV_MISSION_ACCEPTED and veh.missions.plan == ()
+    assert acks[0].type == mavlink.MAV_MISSION_ACCEPTED and veh.mission_server.plan == ()
 
 
 def test_mission_upload_errors_keep_the_old_plan():
@@ -546,7 +546,7 @@ def test_mission_upload_errors_keep_the_old_plan():
     bad = mission_items(veh, [(5, 0, -5), (5, 5, -5)])
     bad[1] = mavlink.MAVLink_mission_item_int_message(1, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_JUMP, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0)
     assert upload(veh, bad) == mavlink.MAV_MISSION_UNSUPPORTED
-    assert len(veh.missions.plan) == 2  # the earlier mission still stands
+    assert len(veh.mission_server.plan) == 2  # the earlier mission still stands
     (ack,) = send(veh, mavlink.MAVLink_mission_count_message(1, 1, 1000, 0))
     assert ack.type == mavlink.MAV_MISSION_NO_SPACE
 
@@ -564,10 +564,10 @@ def test_mission_flight_from_the_ground():
         veh.outbox.clear()
         here = frames.enu_to_ned(veh.state[S.POS])
         closest = [min(c, float(np.linalg.norm(here - p))) for c, p in zip(closest, pts)]
-        if not veh.armed and veh.has_taken_off:
+        if not veh.armed and veh.land_detector.has_taken_off:
             break
     assert reached == [0, 1, 2, 3] and max(closest) < 1.5  # every waypoint within its acceptance
-    assert veh.mission_state == mavlink.MISSION_STATE_COMPLETE and veh.landed and not veh.armed
+    assert veh.navigator.mission.state == mavlink.MISSION_STATE_COMPLETE and veh.landed and not veh.armed
     # the land item has no position: it lands where it reached the last waypoint (1 m radius)
     assert frames.enu_to_ned(veh.state[S.POS])[:2] == pytest.approx([0.0, 6.0], abs=1.0)
 
@@ -583,13 +583,13 @@ def test_battery_drains_in_flight():
     run_sim(veh, 30.0)
     drawn = veh.battery.consumed_mah - b0
     assert 50 < drawn < 300  # ~15 A for 30 s is ~125 mAh
-    (status,) = [m for m in [veh._builders[mavlink.MAVLINK_MSG_ID_BATTERY_STATUS]()]]
+    (status,) = [m for m in [veh.telemetry.builders[mavlink.MAVLINK_MSG_ID_BATTERY_STATUS]()]]
     assert status.current_consumed == round(veh.battery.consumed_mah) and 0 < status.battery_remaining < 100
 
 
 def test_home_is_where_it_arms():
     veh = make_vehicle(initial_state=dynamics.make_state(1, position_enu_m=(3.0, 4.0, 0.0))[0])
-    assert (veh._home_position().x, veh._home_position().y) == (0.0, 0.0)  # the origin until armed
+    assert (veh.telemetry.home_position().x, veh.telemetry.home_position().y) == (0.0, 0.0)  # the origin until armed
     result, replies = command(veh, ARM, 1)
     (home,) = [m for m in replies if m.get_type() == "HOME_POSITION"]  # announced at once, as PX4
     lat, lon, _ = geo.to_global(veh.origin, 4.0, 3.0, 0.0)

@@ -1,6 +1,6 @@
 """Conformance against MAVSDK, a real and independent MAVLink peer: the mavsdk_server binary of
 the mavsdk-grpc wheel, driven through its Python gRPC API. The vehicle runs as its own process
-(`python -m bridge.sim_cli`); a pymavlink ground station on a second link watches what MAVSDK
+(`python -m bridge.autopilot.cli`); a pymavlink ground station on a second link watches what MAVSDK
 cannot see (the failsafe after MAVSDK's stream stops). Every wait is bounded."""
 
 from __future__ import annotations

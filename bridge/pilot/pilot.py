@@ -1,0 +1,295 @@
+"""The policy pilot: flies a policy file through MAVLink against a real or simulated autopilot.
+
+The flight, autopilot-neutral: wait for an autopilot heartbeat (a quadrotor), ask for
+AUTOPILOT_VERSION (is it arsquad's vehicle? only that one takes `motors` setpoints), check the
+policy's control level can be flown, request the telemetry it needs at its control rate; then
+the autopilot's own sequence (`px4.Px4Sequence`) arms, takes off to the task's start height and
+switches to offboard control, and the policy flies: each new pair of LOCAL_POSITION_NED +
+ATTITUDE_QUATERNION becomes the observation (`telemetry`, through the frames module), the one
+policy `act` gives the action, the action goes out as its setpoint (`setpoint`). At the end
+(duration, Ctrl-C or a safety trip, `safety`) the sequence hands back to the autopilot's hold or
+landing, lands and disarms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from arsquad.ars.policy import Policy, act
+from arsquad.sim.vehicle import VehicleParams
+from arsquad.tasks import core
+from arsquad.tasks.config import TaskConfig
+from arsquad.tasks.trace import Trace, TraceRecorder
+from bridge.pilot.identify import is_autopilot_heartbeat, supported_controls
+from bridge.pilot.link import DEFAULT_CONNECT, AutopilotLink, PilotError
+from bridge.pilot.px4 import Px4Sequence
+from bridge.pilot.safety import SafetyLimits, safety_trip
+from bridge.pilot.setpoint import checked_action, setpoint_message
+from bridge.pilot.telemetry import state_from_telemetry
+
+
+@dataclass
+class FlightResult:
+    reason: str  # why the policy's control ended: "duration", "interrupted", or a safety trip
+    trace: Trace  # per control step, from telemetry (ENU/FLU), with actions and task rewards
+    success: bool  # the task's criterion over the flight (false unless it ran its duration)
+    events: list = field(default_factory=list)  # (sim time s, text, level)
+    landed: bool = False
+    disarmed: bool = False
+    lockstep: bool = False
+    autopilot: str = ""
+    latencies_s: list = field(default_factory=list)  # telemetry received -> setpoint sent
+
+    def summary(self, target_enu_m) -> dict:
+        tr = self.trace
+        err = np.linalg.norm(tr.position_enu_m - np.asarray(target_enu_m), axis=1) if len(tr) else np.zeros(1)
+        half = err[len(err) // 2 :]
+        return {
+            "autopilot": self.autopilot,
+            "lockstep": self.lockstep,
+            "duration_s": float(tr.time_s[-1] - tr.time_s[0]) if len(tr) > 1 else 0.0,
+            "steps": max(len(tr) - 1, 0),
+            "rms_position_error_m": float(np.sqrt(np.mean(half**2))),
+            "max_position_error_m": float(err.max()),
+            "return": tr.total_reward,
+            "success": bool(self.success),
+            "landed": self.landed,
+            "disarmed": self.disarmed,
+            "end_reason": self.reason,
+        }
+
+
+@dataclass(frozen=True)
+class PilotConfig:
+    connect: str = DEFAULT_CONNECT
+    duration_s: float = 10.0
+    limits: SafetyLimits = field(default_factory=SafetyLimits)
+    heartbeat_wait_s: float = 10.0  # for the first autopilot heartbeat
+    takeoff_timeout_s: float = 60.0  # simulated-or-real seconds to reach the start height
+    land_timeout_s: float = 60.0
+    pre_offboard_setpoints_s: float = 0.5  # the stream PX4 wants before the switch
+    land_after: bool = True
+
+
+class Pilot:
+    """One flight of one policy over one MAVLink connection. The constructor opens nothing."""
+
+    def __init__(self, policy: Policy, params: VehicleParams, task: TaskConfig, config: PilotConfig,
+                 log=print, on_step=None, on_event=None) -> None:  # fmt: skip
+        """on_step(time_s, state_row, action, reward) sees every control step, on_event(time_s,
+        text, level) every event, as they happen (e.g. a live Rerun stream); both must be cheap."""
+        if task.control_rate_hz != policy.control_rate_hz:
+            raise PilotError(f"task control rate {task.control_rate_hz} Hz != policy's {policy.control_rate_hz} Hz")
+        self.policy = policy
+        self.params = params
+        self.config = config
+        steps = max(int(round(config.duration_s * task.control_rate_hz)), 2)
+        # the task judged over the flight's own length (its halves and windows scale with it)
+        self.task = dataclasses.replace(task, runtime_s=steps * task.control_dt_s)
+        self.on_step = on_step
+        self.link = AutopilotLink(config.connect, log, on_event)
+        self.sequence = Px4Sequence(self.link)
+        self.autopilot = ""
+        self.autopilot_version = None
+        self.lockstep = False
+        self.latencies: list = []  # telemetry in -> setpoint handed to the OS, per step
+        self.send_latencies: list = []  # the same until sendto returned
+        self.success = False
+        self._received_at = None
+
+    @property
+    def events(self) -> list:
+        return self.link.events
+
+    @property
+    def mode(self):
+        return self.link.mode
+
+    def open(self) -> None:
+        self.link.open()
+
+    def close(self) -> None:
+        self.link.close()
+
+    def set_mode(self, mode, keep_alive=None) -> None:
+        """The autopilot's mode switch, by its own sequence's rules."""
+        self.sequence.set_mode(mode, keep_alive, lockstep=self.lockstep)
+
+    # -- before the flight ------------------------------------------------------------------------
+    def connect_and_check(self) -> None:
+        """Heartbeat, vehicle type, AUTOPILOT_VERSION, control level, streams, fresh telemetry."""
+        link = self.link
+        link.target = (0, 0)
+        end = time.monotonic() + self.config.heartbeat_wait_s
+        hb = None
+        while hb is None:
+            if time.monotonic() >= end:
+                raise PilotError(f"no autopilot heartbeat on {self.config.connect} within {self.config.heartbeat_wait_s:g} s")
+            hb = next((msg for msg in link.pump(0.2) if is_autopilot_heartbeat(msg)), None)
+        link.target = (hb.get_srcSystem(), hb.get_srcComponent())
+        link.dispatch(hb)
+        if hb.type != mavlink.MAV_TYPE_QUADROTOR:
+            raise PilotError(f"system {link.target[0]} is MAV_TYPE {hb.type}, not a quadrotor")
+        link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        try:
+            self.autopilot_version = link.wait_for(lambda: link.latest.get("AUTOPILOT_VERSION"), 3.0, "AUTOPILOT_VERSION")
+        except PilotError:
+            self.autopilot_version = None
+        controls = supported_controls(self.autopilot_version)
+        who = "arsquad sim" if "motors" in controls else ("PX4" if hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 else f"autopilot {hb.autopilot}")
+        self.autopilot = who
+        if self.policy.control not in controls:
+            raise PilotError(
+                f"the policy's control level {self.policy.control!r} cannot be flown on {who} "
+                f"(it takes {', '.join(controls)}; PX4 v1.14+ has no SET_ACTUATOR_CONTROL_TARGET)"
+            )
+        interval_us = int(round(1e6 / self.policy.control_rate_hz))
+        streams = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us),
+                   (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, interval_us),
+                   (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000)]  # fmt: skip
+        if who == "arsquad sim":  # its ACTUATOR_OUTPUT_STATUS carries the rotor speeds
+            streams.append((mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, interval_us))
+        for msg_id, us in streams:
+            result = link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, us)
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                raise PilotError(f"autopilot refused the stream of message {msg_id} at {1e6 / us:g} Hz")
+        link.wait_for(lambda: link.fresh(1.0), 3.0, "fresh LOCAL_POSITION_NED and ATTITUDE_QUATERNION")
+        self.lockstep = link.read_param("SIM_LOCKSTEP") == 1.0
+        link.event(f"connected to {who} (system {link.target[0]}), {'lockstep' if self.lockstep else 'real time'}")
+
+    def state(self) -> np.ndarray:
+        latest = self.link.latest
+        actuators = latest.get("ACTUATOR_OUTPUT_STATUS") if self.autopilot == "arsquad sim" else None
+        return state_from_telemetry(latest["LOCAL_POSITION_NED"], latest["ATTITUDE_QUATERNION"],
+                                    actuators, self.params.max_rotor_speed_rad_s)  # fmt: skip
+
+    def arm_and_take_off(self) -> None:
+        start_up_m = self.task.start_position_enu_m[2]
+        self.sequence.arm_and_take_off(start_up_m, self.state, self.config.takeoff_timeout_s)
+        self.link.event(f"holding at {start_up_m:g} m, the task's start")
+
+    # -- the policy's flight ----------------------------------------------------------------------
+    def send_action(self, action: np.ndarray) -> float:
+        """Send the setpoint of an action; returns the perf_counter time it was handed to the OS."""
+        t_ms = int(self.link.latest["LOCAL_POSITION_NED"].time_boot_ms)
+        return self.link.write(setpoint_message(action, self.policy.control, self.params, t_ms, *self.link.target))
+
+    def fly_policy(self) -> tuple[str, Trace]:
+        """Offboard control by the policy until the duration, Ctrl-C or a safety trip."""
+        link = self.link
+        limits = self.config.limits
+        hover = self.policy.action_offset
+        period = 1.0 / self.policy.control_rate_hz
+        last_sent = [0.0]
+
+        def stream_hover():  # the setpoint stream PX4 wants before and during the switch
+            if time.monotonic() - last_sent[0] >= period:
+                self.send_action(hover)
+                last_sent[0] = time.monotonic()
+
+        end = time.monotonic() + self.config.pre_offboard_setpoints_s
+        while time.monotonic() < end:
+            stream_hover()
+            link.pump(period / 2)
+        # in lockstep, a setpoint in OFFBOARD advances time: none until the policy's first
+        self.sequence.start_offboard(stream_hover, self.lockstep)
+        if self.lockstep:
+            self._request_current_telemetry()
+        recorder = TraceRecorder()
+        state = self.state()
+        memory = core.initial_memory(self.task, state)
+        recorder.add(link.latest_time_s(), state[0])
+        if self.on_step is not None:
+            self.on_step(link.latest_time_s(), state[0], None, None)
+        self.latencies, self.send_latencies = [], []
+        self._received_at = None  # the first action answers no fresh telemetry: no latency
+        reason = "duration"
+        try:
+            for _ in range(self.task.max_steps):
+                trip = safety_trip(state, limits)
+                if trip:
+                    reason = trip
+                    break
+                action = checked_action(act(self.policy, core.observation(self.task, state))[0])
+                handed_s = self.send_action(action)
+                if self._received_at is not None:
+                    self.latencies.append(handed_s - self._received_at)
+                    self.send_latencies.append(time.perf_counter() - self._received_at)
+                t_prev = link.latest["LOCAL_POSITION_NED"].time_boot_ms
+                try:
+                    self._wait_new_telemetry(t_prev)
+                except PilotError as exc:
+                    reason = str(exc)
+                    break
+                left = self.sequence.left_offboard()
+                if left:
+                    reason = left
+                    break
+                state = self.state()
+                reward, memory = core.step_reward(self.task, state, memory, np.array([False]))
+                recorder.add(link.latest_time_s(), state[0], action, reward[0])
+                if self.on_step is not None:
+                    self.on_step(link.latest_time_s(), state[0], action, reward[0])
+        except KeyboardInterrupt:
+            reason = "interrupted"
+        trace = recorder.trace()
+        self.success = reason == "duration" and bool(core.success(self.task, state, memory, np.array([False]))[0])
+        return reason, trace
+
+    def _request_current_telemetry(self) -> None:
+        """REQUEST_MESSAGE the telemetry of now: in lockstep, time stands still until the first
+        setpoint, and the policy's first action must answer the state it starts from."""
+        link = self.link
+        kinds = {"LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                 "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION}  # fmt: skip
+        if self.autopilot == "arsquad sim":
+            kinds["ACTUATOR_OUTPUT_STATUS"] = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+        before = {k: link.arrivals.get(k, 0) for k in kinds}
+        for msg_id in kinds.values():
+            link.request_message(msg_id)
+        link.wait_for(lambda: all(link.arrivals.get(k, 0) > n for k, n in before.items()), 2.0,
+                      "the telemetry of the OFFBOARD start")  # fmt: skip
+
+    def _wait_new_telemetry(self, t_prev_ms: int) -> None:
+        """Until both position and attitude are newer than t_prev_ms (one control period on)."""
+        link = self.link
+        limits = self.config.limits
+        end = time.monotonic() + limits.telemetry_timeout_s
+        while True:
+            lpn, aq = link.latest.get("LOCAL_POSITION_NED"), link.latest.get("ATTITUDE_QUATERNION")
+            if lpn.time_boot_ms > t_prev_ms and aq.time_boot_ms >= lpn.time_boot_ms:
+                self._received_at = time.perf_counter()
+                return
+            now = time.monotonic()
+            if now - link.last_heartbeat_s > limits.heartbeat_timeout_s:
+                raise PilotError(f"heartbeat lost: none for {now - link.last_heartbeat_s:.1f} s")
+            if now >= end:
+                raise PilotError(f"stale telemetry: nothing new for {limits.telemetry_timeout_s:g} s")
+            link.pump(max(0.0, min(0.02, end - now)))
+
+    # -- after it -----------------------------------------------------------------------------------
+    def hand_back(self, reason: str) -> tuple[bool, bool]:
+        """Hold or land after the policy, then land and disarm; returns (landed, disarmed)."""
+        tripped = reason not in ("duration", "interrupted")
+        if tripped:
+            self.link.event(f"safety: {reason}", "WARN")
+        c = self.config
+        return self.sequence.hand_back(tripped, c.limits.on_trip, c.land_after, c.land_timeout_s)
+
+    def fly(self) -> FlightResult:
+        """The whole flight; opens and closes the connection."""
+        self.open()
+        try:
+            self.connect_and_check()
+            self.arm_and_take_off()
+            reason, trace = self.fly_policy()
+            landed, disarmed = self.hand_back(reason)
+            return FlightResult(reason, trace, self.success, self.events, landed, disarmed, self.lockstep,
+                                self.autopilot, list(self.latencies))  # fmt: skip
+        finally:
+            self.close()

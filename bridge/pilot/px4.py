@@ -1,0 +1,106 @@
+"""PX4's flight sequence (also arsquad's own PX4-like vehicle): the autopilot-specific part of a
+flight, driven over an `AutopilotLink`.
+
+By PX4's rules: MIS_TAKEOFF_ALT to the task's start height, arm, NAV_TAKEOFF, wait for the
+steady hold (AUTO.LOITER) there; stream setpoints before switching to OFFBOARD (PX4 refuses the
+switch without a stream); hand back to AUTO.LOITER (or AUTO.LAND after a trip), NAV_LAND, wait
+for touchdown and the auto-disarm (disarm ourselves if it does not come).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from bridge.modes import Mode, decode_custom_mode
+from bridge.pilot.link import AutopilotLink, PilotError
+
+AT_START_M = 0.3  # the takeoff is done within this of the start height, below this speed (m/s)
+
+
+class Px4Sequence:
+    name = "PX4"
+
+    def __init__(self, link: AutopilotLink) -> None:
+        self.link = link
+        link.decode_mode = decode_custom_mode
+
+    @property
+    def mode(self) -> Mode | None:
+        return self.link.mode
+
+    def set_mode(self, mode: Mode, keep_alive=None, lockstep: bool = False) -> None:
+        """DO_SET_MODE, then the heartbeat must show the mode (keep_alive runs meanwhile). In
+        lockstep OFFBOARD, time (and so the heartbeat) waits for setpoints: the ACK suffices."""
+        link = self.link
+        result = link.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                              mode.main, mode.sub, keep_alive=keep_alive)  # fmt: skip
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise PilotError(f"autopilot refused mode {mode.label} (result {result})")
+        if lockstep and mode is Mode.OFFBOARD:
+            link.mode = mode
+            link.event(f"mode {mode.label} (acknowledged; lockstep)")
+            return
+
+        def shown():
+            if keep_alive is not None:
+                keep_alive()
+            return link.mode is mode
+
+        link.wait_for(shown, 3.0, f"the heartbeat to show {mode.label}")
+
+    def arm_and_take_off(self, start_up_m: float, state, timeout_s: float) -> None:
+        """Arm, take off to start_up_m (ENU up, m) and wait for the steady hold there; state()
+        gives the latest state row from telemetry."""
+        link = self.link
+        link.set_param("MIS_TAKEOFF_ALT", start_up_m)
+        result = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise PilotError(f"autopilot refused to arm (result {result})")
+        result = link.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise PilotError(f"autopilot refused the takeoff (result {result})")
+
+        def at_start():
+            s = state()
+            return abs(s[0, 2] - start_up_m) < AT_START_M and np.linalg.norm(s[0, 3:6]) < AT_START_M and self.mode is Mode.AUTO_LOITER
+
+        link.wait_for(at_start, timeout_s, f"the climb to {start_up_m:g} m and a steady hold")
+
+    def start_offboard(self, keep_alive, lockstep: bool) -> None:
+        """Into OFFBOARD; in lockstep a setpoint advances time, so none is streamed meanwhile."""
+        self.set_mode(Mode.OFFBOARD, keep_alive=None if lockstep else keep_alive, lockstep=lockstep)
+
+    def left_offboard(self) -> str | None:
+        """Why the policy no longer has control (the autopilot switched away), or None."""
+        if self.mode is not Mode.OFFBOARD:
+            return f"autopilot left OFFBOARD (now {self.mode.label if self.mode else '?'})"
+        return None
+
+    def hand_back(self, tripped: bool, on_trip: str, land_after: bool, land_timeout_s: float) -> tuple[bool, bool]:
+        """Hold (or land after a trip with on_trip "land"), then land and disarm unless not
+        land_after; returns (landed, disarmed)."""
+        link = self.link
+        try:
+            self.set_mode(Mode.AUTO_LAND if tripped and on_trip == "land" else Mode.AUTO_LOITER)
+        except PilotError as exc:
+            link.event(f"hand-back failed: {exc}", "ERROR")
+            return False, not link.armed
+        if not land_after:
+            return False, not link.armed
+        if self.mode is not Mode.AUTO_LAND:
+            link.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+        try:
+            link.wait_for(lambda: link.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, land_timeout_s, "touchdown")
+        except PilotError as exc:
+            link.event(str(exc), "ERROR")
+            return False, not link.armed
+        if link.armed:
+            try:
+                link.wait_for(lambda: not link.armed, 3.0, "auto-disarm")
+            except PilotError:
+                link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+                link.wait_for(lambda: not link.armed, 3.0, "disarm")
+        return True, not link.armed
