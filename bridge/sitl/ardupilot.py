@@ -263,6 +263,7 @@ class JsonPhysics:
         self.params = params
         self.mapping = mapping or motor_map(params)
         self.frames = 0  # frames stepped since start (over restarts)
+        self.elapsed_s = 0.0  # simulated seconds stepped since start (over restarts)
         self.restarts = 0
         self.reset()
 
@@ -288,6 +289,7 @@ class JsonPhysics:
         self.state = dynamics.step(before, command, self.params, "motors", dt_s, 1)
         self.accel_enu_m_s2 = (self.state[0, S.VEL] - before[0, S.VEL]) / dt_s
         self.time_s += dt_s
+        self.elapsed_s += dt_s
         self.frames += 1
         self.last_frame_count = packet.frame_count
         self._last_reply = encode_state_reply(self.time_s, self.truth())
@@ -337,13 +339,18 @@ class JsonPhysicsServer:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def serve(self, until_wall_s: float | None = None, on_first_packet=None, poll_s: float = 0.2) -> None:
-        """Answer packets until the wall clock (time.monotonic) passes until_wall_s (forever if None)."""
+    def serve(
+        self, until_wall_s: float | None = None, on_first_packet=None, poll_s: float = 0.2, until_sim_s: float | None = None
+    ) -> None:
+        """Answer packets until the wall clock (time.monotonic) passes until_wall_s, the physics has
+        stepped until_sim_s simulated seconds (over restarts), or stop() (None: no such limit)."""
         sock = self.sock
         assert sock is not None, "open() first"
         sock.settimeout(poll_s)
         recv, send, answer, parse = sock.recvfrom, sock.sendto, self.physics.answer, parse_servo_packet
-        while (until_wall_s is None or time.monotonic() < until_wall_s) and not self._stopping:
+        physics = self.physics
+        sim_limit = math.inf if until_sim_s is None else until_sim_s
+        while (until_wall_s is None or time.monotonic() < until_wall_s) and not self._stopping and physics.elapsed_s < sim_limit:
             try:
                 data, peer = recv(512)
             except socket.timeout:

@@ -39,7 +39,7 @@ def add_parser(subs) -> argparse.ArgumentParser:
         "--param", action="append", default=[], metavar="NAME=VALUE",
         help="an ArduPilot parameter for the ArduCopter started, after the vehicle's file (repeatable)",
     )  # fmt: skip
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s of wall time")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds of simulated time")
     p.add_argument("--print-params", action="store_true", help="print the ArduPilot parameter file and exit")
     p.set_defaults(func=cmd_ardupilot)
     return p
@@ -120,10 +120,8 @@ def cmd_ardupilot(args: argparse.Namespace) -> int:
                 + "".join(f", {e.url}" for e in mavlink),
                 flush=True,
             )
-        until = None if args.duration is None else start + args.duration
-        while until is None or time.monotonic() < until:
-            step_until = time.monotonic() + 1.0 if until is None else min(until, time.monotonic() + 1.0)
-            server.serve(step_until, first_packet)
+        while args.duration is None or physics.elapsed_s < args.duration:
+            server.serve(time.monotonic() + 1.0, first_packet, until_sim_s=args.duration)  # 1 s: check on ArduCopter
             if copter is not None and not copter.running():
                 print(f"ArduCopter exited (code {copter.proc.returncode}); its last output:\n{copter.log_tail()}", flush=True)
                 break

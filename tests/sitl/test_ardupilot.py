@@ -290,6 +290,19 @@ def test_scripted_client_over_udp(udp_server):
     assert "magic" in server.last_error
 
 
+def test_server_stops_after_the_simulated_duration():
+    physics = ap.JsonPhysics(load_vehicle("x500"))
+    with ap.JsonPhysicsServer(physics, port=0) as server, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client:
+        thread = threading.Thread(target=server.serve, args=(time.monotonic() + 10.0, None, 0.05, 2.5 * DT_1200))
+        thread.start()
+        client.settimeout(2.0)
+        for frame in range(3):  # 1, 2, 3 frames: the third passes 2.5 frames of simulated time
+            client.sendto(_packet16(frame), server.sock.getsockname())
+            client.recvfrom(4096)
+        thread.join(5.0)
+        assert not thread.is_alive() and physics.frames == 3 and physics.elapsed_s == pytest.approx(3 * DT_1200)
+
+
 # ---- parameter files ------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", sorted({"x500", "udacity", "crazyflie"} | {p.stem for p in ap.PARAMS_DIR.glob("*.parm")}))
 def test_shipped_parameter_files_are_what_the_vehicle_gives(name):
