@@ -1,17 +1,17 @@
-"""The local rollout backend: all 2N perturbed policies of an iteration as one batch."""
+"""The local rollout backend: all 2N perturbed policies of an iteration as one fused batch."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from arsquad.ars.normalizer import RunningStat, StatAccumulator
-from arsquad.ars.policy import linear_actions
-from arsquad.tasks import core, episode, rollout
+from arsquad.ars import fused
+from arsquad.ars.normalizer import RunningStat
+from arsquad.tasks import core, episode
 from arsquad.tasks.episode import EpisodeSpec
 
 
 class LocalBackend:
-    """Runs 2N * rollouts_per_direction episodes in one batched simulation on this machine."""
+    """Runs 2N * rollouts_per_direction episodes in one compiled call on this machine."""
 
     def __init__(self, spec: EpisodeSpec, rollouts_per_direction: int = 1, reward_shift: float = 0.0,
                  collect_stats: bool = True) -> None:  # fmt: skip
@@ -23,22 +23,15 @@ class LocalBackend:
     def evaluate(self, weights: np.ndarray, mean: np.ndarray, inv_std: np.ndarray, rng: np.random.Generator):
         n_policies = weights.shape[0]
         n_dir = n_policies // 2
-        task = self.spec.task
         # the same k starts (and action delays) for the + and the - rollout of each direction
-        noise = core.sample_init_noise(task, rng, n_dir * self.k)
-        per_episode = np.repeat(weights, self.k, axis=0)  # episode j runs policy j // k
-        offset = self.spec.hover_action
-        acc = StatAccumulator(weights.shape[-1])
-
-        def policy(obs, idx):
-            return linear_actions(per_episode[idx], offset, mean, inv_std, obs)
-
-        def observer(obs, idx):
-            acc.add(obs)
-
-        episodes, obs = episode.start_from_noise(self.spec, np.concatenate([noise, noise]))
-        result = rollout.rollout(self.spec, policy, episodes, obs, observer=observer if self.collect_stats else None)
+        noise = core.sample_init_noise(self.spec.task, rng, n_dir * self.k)
+        episodes, _ = episode.start_from_noise(self.spec, np.concatenate([noise, noise]))
+        policy_of = np.repeat(np.arange(n_policies), self.k)  # episode j runs policy j // k
+        result, seen = fused.rollout_linear(
+            self.spec, episodes, weights, self.spec.hover_action, mean, inv_std, policy_of, self.collect_stats
+        )
         shaped = result.returns - self.reward_shift * result.steps
         returns = shaped.reshape(n_policies, self.k).mean(axis=1)
         steps = result.steps.reshape(n_policies, self.k).sum(axis=1)
-        return returns, steps, acc.stat() if self.collect_stats else RunningStat.empty(weights.shape[-1])
+        stat = fused.state_statistics(seen, result.steps).stat() if self.collect_stats else RunningStat.empty(weights.shape[-1])
+        return returns, steps, stat

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from arsquad.ars import fused
 from arsquad.ars.policy import Policy, act
 from arsquad.sim.vehicle import load_vehicle
 from arsquad.tasks import episode, rollout
@@ -52,15 +53,14 @@ class Evaluation:
 
 
 def evaluate(spec: EpisodeSpec, policy: Policy, episodes: int, seed: int, record: int = 0) -> Evaluation:
-    """Run `episodes` episodes from starts drawn with `seed` (randomised if the task says so);
-    record the first `record` episodes and the best one with the tracer."""
+    """Run `episodes` episodes from starts drawn with `seed` (randomised if the task says so) in
+    one fused call; record the first `record` episodes and the best one with the tracer (replayed
+    step by step, which gives the same trajectories bit for bit)."""
     eps, obs = episode.reset(spec, np.random.default_rng(seed), episodes)
-    first = rollout.rollout(spec, lambda o, idx: act(policy, o), eps, obs, record=tuple(range(min(record, episodes))))
-    best = int(np.argmax(first.returns))
-    if record and best not in first.traces:
-        # replay the best episode to record it: the rollout is deterministic given its start
-        replay = rollout.rollout(spec, lambda o, idx: act(policy, o), eps.take([best]), obs[[best]], record=(0,))
-        traces = dict(first.traces)
-        traces[best] = replay.traces[0]
-        first = RolloutResult(**{**first.__dict__, "traces": traces})
-    return Evaluation(first, best)
+    result, _ = fused.rollout_linear(spec, eps, policy.weights, policy.action_offset, policy.obs_mean, policy.inv_std)
+    best = int(np.argmax(result.returns))
+    if record:
+        shown = sorted(set(range(min(record, episodes))) | {best})
+        replay = rollout.rollout(spec, lambda o, idx: act(policy, o), eps.take(shown), obs[shown], record=range(len(shown)))
+        result.traces.update({i: replay.traces[j] for j, i in enumerate(shown)})
+    return Evaluation(result, best)

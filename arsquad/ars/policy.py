@@ -78,12 +78,13 @@ def linear_actions(
     """The linear map of every arsquad policy, batched: weights (4, n) shared, or (N, 4, n) one
     per observation row (ARS's perturbed policies). Returns actions clipped to [-1, 1]."""
     z = (np.asarray(obs, dtype=np.float64) - mean) * inv_std
-    # einsum (not BLAS) sums each row in the same order whatever the batch: a row's action does
-    # not depend on which other rows were computed with it
-    if weights.ndim == 3:
-        a = np.einsum("bij,bj->bi", weights, z)
-    else:
-        a = np.einsum("ij,bj->bi", weights, z)
+    # summed term by term in feature order, the same order whatever the batch (a row's action
+    # does not depend on which other rows were computed with it) and the order of the compiled
+    # copy in ars.fused, which is tested equal to this bit for bit
+    w = weights if weights.ndim == 3 else weights[None]
+    a = w[..., 0] * z[:, None, 0]
+    for j in range(1, z.shape[1]):
+        a = a + w[..., j] * z[:, None, j]
     return np.clip(offset + a, -1.0, 1.0)
 
 

@@ -10,12 +10,16 @@ Actions outside [-1, 1] are clipped; non-finite actions are a ValueError.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
-from arsquad.sim.layout import C, CONTROL_LEVELS
+from arsquad.sim.layout import C, CONTROL_LEVELS, CTBR, P
 from arsquad.sim.vehicle import VehicleParams
 
 ACTION_SIZE = 4
+_P_MAX_RATE0 = P.MAX_RATE0
 ACTION_NAMES = {
     "motors": ("motor_0", "motor_1", "motor_2", "motor_3"),
     "ctbr": ("thrust", "rate_roll", "rate_pitch", "rate_yaw"),
@@ -28,19 +32,45 @@ def check_control(control: str) -> str:
     return control
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def command_from_action_row(acts, i_act, level, p, cmds, i_cmd):
+    """The action -> command map for one row, compiled (the fused loops call it): the action
+    acts[i_act] to the command cmds[i_cmd] (layout C); p is the vehicle's kernel_array. Returns
+    True, or False (nothing written) for a non-finite action."""
+    for i in range(4):
+        if not math.isfinite(acts[i_act, i]):
+            return False
+    if level == CTBR:
+        cmds[i_cmd, 0] = (min(max(acts[i_act, 0], -1.0), 1.0) + 1.0) / 2.0
+        for i in range(3):
+            cmds[i_cmd, 1 + i] = min(max(acts[i_act, 1 + i], -1.0), 1.0) * p[_P_MAX_RATE0 + i]
+    else:
+        for i in range(4):
+            cmds[i_cmd, i] = (min(max(acts[i_act, i], -1.0), 1.0) + 1.0) / 2.0
+    return True
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _commands_from_actions(a, level, p, cmd):
+    ok = True
+    for e in range(a.shape[0]):
+        ok &= command_from_action_row(a, e, level, p, cmd, e)
+    return ok
+
+
+def max_rates(params: VehicleParams) -> np.ndarray:
+    """(3,) the body rates (rad/s) a ctbr action of +-1 asks for."""
+    return np.asarray(params.rate_controller.max_rate_rad_s, dtype=np.float64)
+
+
 def action_to_command(action: np.ndarray, params: VehicleParams, control: str) -> np.ndarray:
     """(N, 4) normalised actions -> (N, 4) physical commands of the control level (layout C)."""
-    a = np.asarray(action, dtype=np.float64)
+    a = np.ascontiguousarray(action, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != ACTION_SIZE:
         raise ValueError(f"actions must have shape (N, {ACTION_SIZE}), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError("actions must be finite (got NaN or inf)")
-    a = np.clip(a, -1.0, 1.0)
-    if check_control(control) == "motors":
-        return (a + 1.0) / 2.0
     cmd = np.empty_like(a)
-    cmd[:, C.THRUST] = (a[:, 0] + 1.0) / 2.0
-    cmd[:, C.RATES] = a[:, 1:] * np.asarray(params.rate_controller.max_rate_rad_s)
+    if not _commands_from_actions(a, CONTROL_LEVELS[check_control(control)], params.kernel_array, cmd):
+        raise ValueError("actions must be finite (got NaN or inf)")
     return cmd
 
 
@@ -51,7 +81,7 @@ def command_to_action(command: np.ndarray, params: VehicleParams, control: str) 
         return 2.0 * c - 1.0
     a = np.empty_like(c)
     a[..., 0] = 2.0 * c[..., C.THRUST] - 1.0
-    a[..., 1:] = c[..., C.RATES] / np.asarray(params.rate_controller.max_rate_rad_s)
+    a[..., 1:] = c[..., C.RATES] / max_rates(params)
     return a
 
 

@@ -67,14 +67,20 @@ _S_ROTORS0 = S.ROTORS0
 _S_VEL = S.VEL
 _S_VEL0 = S.VEL0
 _NC = S.N_CONTINUOUS
-_PARALLEL_MIN_BATCH = 512  # below this, handing work to threads costs more than it saves
+# rows of advance_row's work array (new_work)
+_W_K1, _W_K2, _W_K3, _W_K4, _W_TMP = 0, 1, 2, 3, 4  # RK4 stage derivatives, stage state (_NC)
+_W_CMD, _W_HALF, _W_END = 5, 6, 7  # rotor speed commands, lagged speeds at dt/2 and dt (4)
+_W_ALPHA, _W_TORQUE, _W_YAW = 8, 9, 10  # rate controller: angular accel. (3), rotor shares (4)
+_W_ROWS = 11
+_PARALLEL_MIN_BATCH = 512  # below this, handing one control step to threads costs more than it saves
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _derivative(x, p, dx):
-    """Time derivative dx of the continuous state x (17,). Rotor speeds are inputs here: the
-    motor lag is integrated exactly by the caller, so their derivative entries are 0."""
-    qw, qx, qy, qz = x[_S_QUAT0], x[_S_QUAT0 + 1], x[_S_QUAT0 + 2], x[_S_QUAT0 + 3]
+def _derivative(xs, xr, p, ds, dr):
+    """Time derivative ds[dr] of the continuous state xs[xr] (the first 17 columns). Rotor
+    speeds are inputs here: the motor lag is integrated exactly by the caller, so their
+    derivative entries are 0. (Rows of 2-D arrays, not views: a view costs more than this.)"""
+    qw, qx, qy, qz = xs[xr, _S_QUAT0], xs[xr, _S_QUAT0 + 1], xs[xr, _S_QUAT0 + 2], xs[xr, _S_QUAT0 + 3]
     # rotation body (FLU) -> world (ENU), from a unit quaternion
     r00 = 1 - 2 * (qy * qy + qz * qz)
     r01 = 2 * (qx * qy - qw * qz)
@@ -85,12 +91,12 @@ def _derivative(x, p, dx):
     r20 = 2 * (qx * qz - qw * qy)
     r21 = 2 * (qy * qz + qw * qx)
     r22 = 1 - 2 * (qx * qx + qy * qy)
-    vx, vy, vz = x[_S_VEL0], x[_S_VEL0 + 1], x[_S_VEL0 + 2]
+    vx, vy, vz = xs[xr, _S_VEL0], xs[xr, _S_VEL0 + 1], xs[xr, _S_VEL0 + 2]
     # world velocity in the body frame: R^T v
     vbx = r00 * vx + r10 * vy + r20 * vz
     vby = r01 * vx + r11 * vy + r21 * vz
     vbz = r02 * vx + r12 * vy + r22 * vz
-    wx, wy, wz = x[_S_RATES0], x[_S_RATES0 + 1], x[_S_RATES0 + 2]
+    wx, wy, wz = xs[xr, _S_RATES0], xs[xr, _S_RATES0 + 1], xs[xr, _S_RATES0 + 2]
 
     k_thrust = p[_P_K_THRUST]
     advance = p[_P_ADVANCE_RATIO_MODEL] > 0.5
@@ -102,7 +108,7 @@ def _derivative(x, p, dx):
     tau_y = 0.0
     tau_z = 0.0
     for i in range(4):
-        w_r = x[_S_ROTORS0 + i]
+        w_r = xs[xr, _S_ROTORS0 + i]
         if w_r < 0.0:
             w_r = 0.0
         rx = p[_P_ROTOR_X0 + i]
@@ -121,49 +127,47 @@ def _derivative(x, p, dx):
         tau_x += ry * t_i
         tau_y -= rx * t_i
         tau_z -= p[_P_ROTOR_SPIN0 + i] * k_yaw * t_i  # a CCW rotor drags the body clockwise
-        dx[_S_ROTORS0 + i] = 0.0
+        ds[dr, _S_ROTORS0 + i] = 0.0
 
     # body forces: rotor thrust along body z, quadratic drag per body axis
     fbx = -p[_P_DRAG0] * abs(vbx) * vbx
     fby = -p[_P_DRAG0 + 1] * abs(vby) * vby
     fbz = thrust - p[_P_DRAG0 + 2] * abs(vbz) * vbz
     inv_m = 1.0 / p[_P_MASS]
-    dx[_S_POS0] = vx
-    dx[_S_POS0 + 1] = vy
-    dx[_S_POS0 + 2] = vz
-    dx[_S_VEL0] = (r00 * fbx + r01 * fby + r02 * fbz) * inv_m
-    dx[_S_VEL0 + 1] = (r10 * fbx + r11 * fby + r12 * fbz) * inv_m
-    dx[_S_VEL0 + 2] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_m - p[_P_GRAVITY]
+    ds[dr, _S_POS0] = vx
+    ds[dr, _S_POS0 + 1] = vy
+    ds[dr, _S_POS0 + 2] = vz
+    ds[dr, _S_VEL0] = (r00 * fbx + r01 * fby + r02 * fbz) * inv_m
+    ds[dr, _S_VEL0 + 1] = (r10 * fbx + r11 * fby + r12 * fbz) * inv_m
+    ds[dr, _S_VEL0 + 2] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_m - p[_P_GRAVITY]
     # quaternion kinematics: q_dot = 0.5 q (x) (0, w_body)
-    dx[_S_QUAT0] = -0.5 * (qx * wx + qy * wy + qz * wz)
-    dx[_S_QUAT0 + 1] = 0.5 * (qw * wx + qy * wz - qz * wy)
-    dx[_S_QUAT0 + 2] = 0.5 * (qw * wy - qx * wz + qz * wx)
-    dx[_S_QUAT0 + 3] = 0.5 * (qw * wz + qx * wy - qy * wx)
+    ds[dr, _S_QUAT0] = -0.5 * (qx * wx + qy * wy + qz * wz)
+    ds[dr, _S_QUAT0 + 1] = 0.5 * (qw * wx + qy * wz - qz * wy)
+    ds[dr, _S_QUAT0 + 2] = 0.5 * (qw * wy - qx * wz + qz * wx)
+    ds[dr, _S_QUAT0 + 3] = 0.5 * (qw * wz + qx * wy - qy * wx)
     # Euler's equations: J w_dot = tau - w x (J w)
     ixx, iyy, izz = p[_P_INERTIA0], p[_P_INERTIA0 + 1], p[_P_INERTIA0 + 2]
-    dx[_S_RATES0] = (tau_x - (wy * izz * wz - wz * iyy * wy)) / ixx
-    dx[_S_RATES0 + 1] = (tau_y - (wz * ixx * wx - wx * izz * wz)) / iyy
-    dx[_S_RATES0 + 2] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) / izz
+    ds[dr, _S_RATES0] = (tau_x - (wy * izz * wz - wz * iyy * wy)) / ixx
+    ds[dr, _S_RATES0 + 1] = (tau_y - (wz * ixx * wx - wx * izz * wz)) / iyy
+    ds[dr, _S_RATES0 + 2] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) / izz
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque, yaw_share):
-    """PX4-style rate PID and mixer: (thrust, body rates) setpoint -> rotor speed commands.
-
-    Updates the controller memory (integral, previous rates) held in the state row `s`;
-    alpha (3,), torque (4,) and yaw_share (4,) are scratch space.
-    """
+def _rate_controller(st, e, cmds, c, p, dt, w):
+    """PX4-style rate PID and mixer: (thrust, body rates) setpoint cmds[c] -> rotor speed
+    commands w[_W_CMD + i]. Updates the controller memory (integral, previous rates) held in
+    the state row st[e]; w is the work array (rows _W_*)."""
     for a in range(3):
-        rate = s[_S_RATES0 + a]
-        err = cmd[1 + a] - rate
-        integ = s[_S_RATE_INT0 + a] + err * dt
+        rate = st[e, _S_RATES0 + a]
+        err = cmds[c, 1 + a] - rate
+        integ = st[e, _S_RATE_INT0 + a] + err * dt
         lim = p[_P_RATE_I_LIMIT]
         integ = min(max(integ, -lim), lim)
-        s[_S_RATE_INT0 + a] = integ
-        accel_meas = (rate - s[_S_PREV_RATES0 + a]) / dt  # derivative on measurement, as PX4
-        s[_S_PREV_RATES0 + a] = rate
-        alpha[a] = p[_P_RATE_P0 + a] * err + p[_P_RATE_I0 + a] * integ - p[_P_RATE_D0 + a] * accel_meas
-    collective_n = min(max(cmd[0], 0.0), 1.0) * p[_P_T_MAX_TOTAL]
+        st[e, _S_RATE_INT0 + a] = integ
+        accel_meas = (rate - st[e, _S_PREV_RATES0 + a]) / dt  # derivative on measurement, as PX4
+        st[e, _S_PREV_RATES0 + a] = rate
+        w[_W_ALPHA, a] = p[_P_RATE_P0 + a] * err + p[_P_RATE_I0 + a] * integ - p[_P_RATE_D0 + a] * accel_meas
+    collective_n = min(max(cmds[c, 0], 0.0), 1.0) * p[_P_T_MAX_TOTAL]
     t_max = p[_P_T_MAX_TOTAL] / 4
     # mixer: rotor thrusts = M^-1 [collective, J alpha], desaturated in PX4's order of priority:
     # roll/pitch first (scaled down only if their spread alone exceeds the motors' range, and the
@@ -172,145 +176,168 @@ def _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque, yaw_share):
     for i in range(4):
         rp = 0.0
         for a in range(2):
-            rp += p[_P_MIXER0 + 4 * i + 1 + a] * p[_P_INERTIA0 + a] * alpha[a]
-        torque[i] = rp
-        yaw_share[i] = p[_P_MIXER0 + 4 * i + 3] * p[_P_INERTIA0 + 2] * alpha[2]
-    lo = torque.min()
-    hi = torque.max()
+            rp += p[_P_MIXER0 + 4 * i + 1 + a] * p[_P_INERTIA0 + a] * w[_W_ALPHA, a]
+        w[_W_TORQUE, i] = rp
+        w[_W_YAW, i] = p[_P_MIXER0 + 4 * i + 3] * p[_P_INERTIA0 + 2] * w[_W_ALPHA, 2]
+    lo = min(min(w[_W_TORQUE, 0], w[_W_TORQUE, 1]), min(w[_W_TORQUE, 2], w[_W_TORQUE, 3]))
+    hi = max(max(w[_W_TORQUE, 0], w[_W_TORQUE, 1]), max(w[_W_TORQUE, 2], w[_W_TORQUE, 3]))
     if hi - lo > t_max:
         scale = t_max / (hi - lo)
         for i in range(4):
-            torque[i] *= scale
+            w[_W_TORQUE, i] *= scale
         lo *= scale
         hi *= scale
     base = collective_n / 4  # M^-1's first column is 1/4: VehicleParams requires centred rotors, sum(spin) = 0
     base = min(max(base, -lo), t_max - hi)
     yaw_scale = 1.0
     for i in range(4):
-        room = t_max - (base + torque[i]) if yaw_share[i] > 0.0 else base + torque[i]
-        need = abs(yaw_share[i])
+        room = t_max - (base + w[_W_TORQUE, i]) if w[_W_YAW, i] > 0.0 else base + w[_W_TORQUE, i]
+        need = abs(w[_W_YAW, i])
         if need > room:
             yaw_scale = min(yaw_scale, max(room, 0.0) / need)
     for i in range(4):
-        torque[i] += yaw_scale * yaw_share[i]
+        w[_W_TORQUE, i] += yaw_scale * w[_W_YAW, i]
     k = p[_P_K_THRUST]
     for i in range(4):
-        t_i = min(max(base + torque[i], 0.0), t_max)
-        w_cmd[i] = math.sqrt(t_i / k)
+        t_i = min(max(base + w[_W_TORQUE, i], 0.0), t_max)
+        w[_W_CMD, i] = math.sqrt(t_i / k)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _ground_contact(s, p):
+def _ground_contact(st, e, p):
     """Keep the vehicle at or above z = 0; a hard or upside-down touchdown latches `crashed`."""
-    z = s[_S_POS0 + 2]
-    if s[_S_CRASHED] > 0.5 or z >= 0.0:
+    z = st[e, _S_POS0 + 2]
+    if st[e, _S_CRASHED] > 0.5 or z >= 0.0:
         return
-    qw, qx, qy, qz = s[_S_QUAT0], s[_S_QUAT0 + 1], s[_S_QUAT0 + 2], s[_S_QUAT0 + 3]
+    qw, qx, qy, qz = st[e, _S_QUAT0], st[e, _S_QUAT0 + 1], st[e, _S_QUAT0 + 2], st[e, _S_QUAT0 + 3]
     body_z_up = 1 - 2 * (qx * qx + qy * qy)  # world z component of the body z axis
-    if s[_S_VEL0 + 2] < -p[_P_CRASH_SPEED] or body_z_up < 0.0:
-        s[_S_CRASHED] = 1.0
+    if st[e, _S_VEL0 + 2] < -p[_P_CRASH_SPEED] or body_z_up < 0.0:
+        st[e, _S_CRASHED] = 1.0
         for i in range(4):
-            s[_S_ROTORS0 + i] = 0.0  # the motors are cut at once
+            st[e, _S_ROTORS0 + i] = 0.0  # the motors are cut at once
     else:
         # resting on its legs: level the airframe, keep the heading
         yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-        s[_S_QUAT0] = math.cos(yaw / 2)
-        s[_S_QUAT0 + 1] = 0.0
-        s[_S_QUAT0 + 2] = 0.0
-        s[_S_QUAT0 + 3] = math.sin(yaw / 2)
-    s[_S_POS0 + 2] = 0.0
+        st[e, _S_QUAT0] = math.cos(yaw / 2)
+        st[e, _S_QUAT0 + 1] = 0.0
+        st[e, _S_QUAT0 + 2] = 0.0
+        st[e, _S_QUAT0 + 3] = math.sin(yaw / 2)
+    st[e, _S_POS0 + 2] = 0.0
     for a in range(3):
-        s[_S_VEL0 + a] = 0.0  # ground friction stops it; it lifts off again once thrust > weight
-        s[_S_RATES0 + a] = 0.0
+        st[e, _S_VEL0 + a] = 0.0  # ground friction stops it; it lifts off again once thrust > weight
+        st[e, _S_RATES0 + a] = 0.0
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _step_one(s, cmd, level, p, dt, n_steps, scratch):
-    """Advance one state row `s` in place by n_steps physics steps of dt, command held.
+def lag_decays(p, dt):
+    """exp(-dt / (2 tau)) for the rise and the fall time constants (0 for a jump): the motor
+    lag's decay over half a physics step, constant for a vehicle and dt, so computed once."""
+    up = math.exp(-0.5 * dt / p[_P_TAU_UP]) if p[_P_TAU_UP] > 0.0 else 0.0
+    down = math.exp(-0.5 * dt / p[_P_TAU_DOWN]) if p[_P_TAU_DOWN] > 0.0 else 0.0
+    return up, down
 
-    scratch is a (7, 17) work array, allocated once per thread by the caller."""
-    k1, k2, k3, k4, tmp = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
-    w_cmd = scratch[5, :4]
-    alpha = scratch[5, 4:7]
-    torque = scratch[6, :4]
-    w_half = scratch[6, 4:8]
-    w_end = scratch[6, 8:12]
-    yaw_share = scratch[6, 12:16]
+
+@numba.njit(cache=True, error_model="numpy")
+def advance_row(st, e, cmds, c, level, p, dt, n_steps, decay_up, decay_down, w):
+    """The physics of `step` for the state row st[e], in place: n_steps physics steps of dt with
+    the command cmds[c] held; decay_up/down from lag_decays(p, dt); w from new_work(), one per
+    thread. The compiled form every fused loop calls (tasks.kernels, ars.fused): there is no
+    other copy of the physics. Rows are addressed by index, never sliced into views: at two
+    physics steps per call, a view's reference counting would cost more than the physics."""
     for _ in range(n_steps):
-        if s[_S_CRASHED] > 0.5:
+        if st[e, _S_CRASHED] > 0.5:
             for i in range(4):
-                s[_S_ROTORS0 + i] = 0.0  # a crashed vehicle has its motors cut and stays put
+                st[e, _S_ROTORS0 + i] = 0.0  # a crashed vehicle has its motors cut and stays put
             return
         if level == CTBR:
-            _rate_controller(s, cmd, p, dt, w_cmd, alpha, torque, yaw_share)
+            _rate_controller(st, e, cmds, c, p, dt, w)
         else:
             for i in range(4):
-                w_cmd[i] = min(max(cmd[i], 0.0), 1.0) * p[_P_W_MAX]
+                w[_W_CMD, i] = min(max(cmds[c, i], 0.0), 1.0) * p[_P_W_MAX]
         # first-order motor lag, exact for a command held over the step:
         # w(t) = w_cmd + (w0 - w_cmd) exp(-t / tau), tau the rise or fall constant (0: a jump)
         for i in range(4):
-            w0 = s[_S_ROTORS0 + i]
-            tau = p[_P_TAU_UP] if w_cmd[i] > w0 else p[_P_TAU_DOWN]
-            if tau > 0.0:
-                decay_half = math.exp(-0.5 * dt / tau)
-            else:
-                decay_half = 0.0
-                s[_S_ROTORS0 + i] = w_cmd[i]
-            w_half[i] = w_cmd[i] + (w0 - w_cmd[i]) * decay_half
-            w_end[i] = w_cmd[i] + (w0 - w_cmd[i]) * decay_half * decay_half
-        # RK4 over the rigid body, the rotor speeds of each stage taken from the exact lag
-        x = s[:_NC]
-        _derivative(x, p, k1)
+            w0 = st[e, _S_ROTORS0 + i]
+            w_cmd = w[_W_CMD, i]
+            rising = w_cmd > w0
+            tau = p[_P_TAU_UP] if rising else p[_P_TAU_DOWN]
+            decay_half = decay_up if rising else decay_down
+            if not tau > 0.0:
+                st[e, _S_ROTORS0 + i] = w_cmd
+            w[_W_HALF, i] = w_cmd + (w0 - w_cmd) * decay_half
+            w[_W_END, i] = w_cmd + (w0 - w_cmd) * decay_half * decay_half
+        # RK4 over the rigid body (the first _NC columns), the rotor speeds of each stage taken
+        # from the exact lag
+        _derivative(st, e, p, w, _W_K1)
         for j in range(_NC):
-            tmp[j] = x[j] + 0.5 * dt * k1[j]
-        tmp[_S_ROTORS] = w_half
-        _derivative(tmp, p, k2)
+            w[_W_TMP, j] = st[e, j] + 0.5 * dt * w[_W_K1, j]
+        for i in range(4):
+            w[_W_TMP, _S_ROTORS0 + i] = w[_W_HALF, i]
+        _derivative(w, _W_TMP, p, w, _W_K2)
         for j in range(_NC):
-            tmp[j] = x[j] + 0.5 * dt * k2[j]
-        tmp[_S_ROTORS] = w_half
-        _derivative(tmp, p, k3)
+            w[_W_TMP, j] = st[e, j] + 0.5 * dt * w[_W_K2, j]
+        for i in range(4):
+            w[_W_TMP, _S_ROTORS0 + i] = w[_W_HALF, i]
+        _derivative(w, _W_TMP, p, w, _W_K3)
         for j in range(_NC):
-            tmp[j] = x[j] + dt * k3[j]
-        tmp[_S_ROTORS] = w_end
-        _derivative(tmp, p, k4)
+            w[_W_TMP, j] = st[e, j] + dt * w[_W_K3, j]
+        for i in range(4):
+            w[_W_TMP, _S_ROTORS0 + i] = w[_W_END, i]
+        _derivative(w, _W_TMP, p, w, _W_K4)
         for j in range(_NC):
-            x[j] += dt / 6.0 * (k1[j] + 2 * k2[j] + 2 * k3[j] + k4[j])
-        x[_S_ROTORS] = w_end
-        norm = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+            st[e, j] += dt / 6.0 * (w[_W_K1, j] + 2 * w[_W_K2, j] + 2 * w[_W_K3, j] + w[_W_K4, j])
+        for i in range(4):
+            st[e, _S_ROTORS0 + i] = w[_W_END, i]
+        norm = math.sqrt(st[e, 6] * st[e, 6] + st[e, 7] * st[e, 7] + st[e, 8] * st[e, 8] + st[e, 9] * st[e, 9])
         for j in range(_S_QUAT0, _S_QUAT0 + 4):
-            x[j] /= norm
-        _ground_contact(s, p)
+            st[e, j] /= norm
+        _ground_contact(st, e, p)
+
+
+@numba.njit(cache=True)
+def new_work():
+    """The work array of advance_row (rows _W_*: RK4 stages, stage state, rotor and rate
+    controller vectors), one per thread."""
+    return np.empty((_W_ROWS, _NC))
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
 def _simulate(state, command, level, p, dt, n_steps):
     """Advance every row of `state` in place; releases the GIL so threads can share a batch."""
-    scratch = np.empty((7, _NC))
+    w = new_work()
+    decay_up, decay_down = lag_decays(p, dt)
     for e in range(state.shape[0]):
-        _step_one(state[e], command[e], level, p, dt, n_steps, scratch)
+        advance_row(state, e, command, e, level, p, dt, n_steps, decay_up, decay_down, w)
 
 
 _POOL: ThreadPoolExecutor | None = None
-_N_THREADS = min(os.cpu_count() or 1, 8)
 
 
-def _run_kernel(state, command, level, p, dt, n_steps):
-    """Run the kernel, split across the machine's cores for large batches."""
+def thread_count() -> int:
+    """Threads a batch may use: NUMBA_NUM_THREADS if set (the sweep's workers set 1, so two
+    workers never run more than two threads), else the machine's cores (at most 8)."""
+    env = os.environ.get("NUMBA_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) >= 1:
+        return int(env)
+    return min(os.cpu_count() or 1, 8)
+
+
+def run_in_blocks(kernel, n: int, min_rows: int, row_arrays: tuple, shared: tuple) -> list:
+    """kernel(*[a[lo:hi] for a in row_arrays], *shared) over contiguous blocks of the n rows,
+    one block per thread when n >= min_rows (the kernel must release the GIL), else one call;
+    returns the kernel's results, block by block."""
     global _POOL
-    n = state.shape[0]
-    n_threads = _N_THREADS
-    if n < _PARALLEL_MIN_BATCH or n_threads == 1:
-        _simulate(state, command, level, p, dt, n_steps)
-        return
-    if _POOL is None:
+    n_threads = min(thread_count(), n)
+    if n < min_rows or n_threads <= 1:
+        return [kernel(*row_arrays, *shared)]
+    if _POOL is None or _POOL._max_workers < n_threads:
         _POOL = ThreadPoolExecutor(n_threads, thread_name_prefix="arsquad-sim")
     bounds = [n * i // n_threads for i in range(n_threads + 1)]
     futures = [
-        _POOL.submit(_simulate, state[a:b], command[a:b], level, p, dt, n_steps)
-        for a, b in zip(bounds[:-1], bounds[1:])
+        _POOL.submit(kernel, *[a[lo:hi] for a in row_arrays], *shared)
+        for lo, hi in zip(bounds[:-1], bounds[1:])
     ]
-    for f in futures:
-        f.result()
+    return [f.result() for f in futures]
 
 
 def control_level_id(control: str | int) -> int:
@@ -341,7 +368,8 @@ def step(
         raise ValueError(f"command must have shape ({state.shape[0]}, 4), got {command.shape}")
     dt = params.physics_dt_s if dt_s is None else float(dt_s)
     out = np.array(state, dtype=np.float64, order="C", copy=True)
-    _run_kernel(out, command, control_level_id(control), params.kernel_array, dt, int(n_steps))
+    run_in_blocks(_simulate, out.shape[0], _PARALLEL_MIN_BATCH, (out, command),
+                  (control_level_id(control), params.kernel_array, dt, int(n_steps)))  # fmt: skip
     return out
 
 

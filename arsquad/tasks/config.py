@@ -144,6 +144,13 @@ class TaskConfig:
         lo, hi = self.bounds_min_enu_m, self.bounds_max_enu_m
         return float(sum(max(ti - a, b - ti) for ti, a, b in zip(t, lo, hi)))
 
+    @functools.cached_property
+    def kernel_array(self) -> np.ndarray:
+        """The task as the compiled task functions read it (tasks.kernels.T)."""
+        from arsquad.tasks.kernels import task_array  # kernels imports this module
+
+        return task_array(self)
+
     @property
     def has_action_delay(self) -> bool:
         return self.action_delay_s[1] > 0.0

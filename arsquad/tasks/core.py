@@ -1,7 +1,8 @@
-"""The task definitions, written once as pure batched functions of (config, state, memory).
+"""The task definitions as pure batched functions of (config, state, memory).
 
 Used by the gymnasium envs, the ARS trainer and the MAVLink pilot alike, so a reward logged from
-a MAVLink flight means what it means in training.
+a MAVLink flight means what it means in training. Each function runs the task's compiled row
+function (tasks.kernels) over the batch: the fused rollouts call the very same row functions.
 
 Observation (N, OBS_SIZE), world ENU, body FLU, SI units; slices in `O`:
   position_error_enu_m = position - target (3), velocity_enu_m_s (3),
@@ -18,7 +19,9 @@ from arsquad.sim import frames
 from arsquad.sim.dynamics import make_state
 from arsquad.sim.layout import S
 from arsquad.sim.vehicle import VehicleParams
+from arsquad.tasks import kernels
 from arsquad.tasks.config import TaskConfig
+from arsquad.tasks.kernels import M
 
 
 class O:
@@ -39,26 +42,44 @@ class O:
 
 @dataclass(frozen=True)
 class Memory:
-    """What a task remembers across the control steps of an episode, batched (N,)."""
+    """What a task remembers across the control steps of an episode, batched: one float64 row
+    per episode (columns tasks.kernels.M), read through the named properties."""
 
-    step: np.ndarray  # control steps taken
-    prev_height_error_m: np.ndarray  # |target z - z| after the previous step (takeoff)
-    crossed: np.ndarray  # reached the target height at least once (takeoff)
-    sq_error_sum_m2: np.ndarray  # sum of squared position errors over the second half (hover)
-    sq_error_count: np.ndarray
-    window_max_height_error_m: np.ndarray  # max |target z - z| over the final window (takeoff)
+    packed: np.ndarray  # (N, M.SIZE)
+
+    @property
+    def step(self) -> np.ndarray:
+        """(N,) int64 control steps taken."""
+        return self.packed[:, M.STEP].astype(np.int64)
+
+    @property
+    def prev_height_error_m(self) -> np.ndarray:  # |target z - z| after the previous step (takeoff)
+        return self.packed[:, M.PREV_HEIGHT_ERROR]
+
+    @property
+    def crossed(self) -> np.ndarray:  # reached the target height at least once (takeoff)
+        return self.packed[:, M.CROSSED] > 0.5
+
+    @property
+    def sq_error_sum_m2(self) -> np.ndarray:  # sum of squared position errors over the second half
+        return self.packed[:, M.SQ_ERROR_SUM]
+
+    @property
+    def sq_error_count(self) -> np.ndarray:
+        return self.packed[:, M.SQ_ERROR_COUNT].astype(np.int64)
+
+    @property
+    def window_max_height_error_m(self) -> np.ndarray:  # max |target z - z| over the final window
+        return self.packed[:, M.WINDOW_MAX]
 
     def take(self, idx) -> "Memory":
-        return Memory(**{k: v[idx] for k, v in self.__dict__.items()})
+        return Memory(self.packed[idx])
 
     def put(self, idx, other: "Memory") -> "Memory":
         """A copy with rows idx replaced by other's rows."""
-        out = {}
-        for k, v in self.__dict__.items():
-            v = v.copy()
-            v[idx] = getattr(other, k)
-            out[k] = v
-        return Memory(**out)
+        packed = self.packed.copy()
+        packed[idx] = other.packed
+        return Memory(packed)
 
 
 START_NOISE_SIZE = 12  # position (3), velocity (3), roll/pitch (2), yaw (1), body rates (3)
@@ -120,33 +141,31 @@ def max_action_delay_steps(task: TaskConfig, physics_dt_s: float) -> int:
     return int(np.rint(task.action_delay_s[1] / physics_dt_s))
 
 
+def _rows(state: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(state, dtype=np.float64)
+
+
 def observation(task: TaskConfig, state: np.ndarray) -> np.ndarray:
     """The policy's input (N, O.SIZE) for states (N, S.SIZE)."""
+    state = _rows(state)
     obs = np.empty((state.shape[0], O.SIZE), dtype=np.float64)
-    obs[:, O.POS_ERR] = state[:, S.POS] - task.target_enu_m
-    obs[:, O.VEL] = state[:, S.VEL]
-    obs[:, O.QUAT] = frames.quat_canonical(state[:, S.QUAT])
-    obs[:, O.RATES] = state[:, S.RATES]
+    kernels.observe_batch(task.kernel_array, state, obs)
     return obs
 
 
 def initial_memory(task: TaskConfig, state: np.ndarray) -> Memory:
-    n = state.shape[0]
-    return Memory(
-        step=np.zeros(n, dtype=np.int64),
-        prev_height_error_m=np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2]),
-        crossed=np.zeros(n, dtype=bool),
-        sq_error_sum_m2=np.zeros(n),
-        sq_error_count=np.zeros(n, dtype=np.int64),
-        window_max_height_error_m=np.zeros(n),
-    )
+    packed = np.zeros((state.shape[0], M.SIZE))
+    packed[:, M.PREV_HEIGHT_ERROR] = np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2])
+    return Memory(packed)
 
 
 def termination(task: TaskConfig, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(crashed, out_of_bounds), each (N,) bool: either ends the episode as a failure."""
-    crashed = state[:, S.CRASHED] > 0.5
-    p = state[:, S.POS]
-    out = ((p <= task.bounds_min_enu_arr) | (p > task.bounds_max_enu_arr)).any(axis=1)  # the floor counts
+    """(crashed, out_of_bounds), each (N,) bool: either ends the episode as a failure (touching
+    the floor of the bounds counts)."""
+    state = _rows(state)
+    crashed = np.empty(state.shape[0], dtype=np.bool_)
+    out = np.empty(state.shape[0], dtype=np.bool_)
+    kernels.terminate_batch(task.kernel_array, state, crashed, out)
     return crashed, out
 
 
@@ -155,62 +174,26 @@ def step_reward(
 ) -> tuple[np.ndarray, Memory]:
     """Reward (N,) for the control step that ended in `state`, and the updated memory.
 
-    `failed` marks episodes that ended this step by crash or leaving the bounds."""
-    err = state[:, S.POS] - task.target_enu_m
-    dist = np.abs(err).sum(axis=1)
-    height_error = np.abs(err[:, 2])
-    step = memory.step + 1
-    if task.name == "hover":
-        # eq. (2): R = R - sum|(x, y, z) - (tx, ty, tz)|; Udacity: 1 - 0.3 sum|...|
-        weight, offset = (1.0, 0.0) if task.reward == "l1" else (0.3, 1.0)
-        reward = offset - weight * dist
-        worst = offset - weight * task.max_distance_l1_m
-        crossed = memory.crossed
-    else:
-        tor = task.takeoff
-        change = height_error - memory.prev_height_error_m
-        reward = np.where(change < -tor.deadband_m, tor.closing_reward, 0.0)
-        reward = reward - np.where(change > tor.deadband_m, tor.opening_penalty, 0.0)
-        first_cross = (err[:, 2] >= 0.0) & ~memory.crossed
-        reward = reward + np.where(first_cross, tor.crossing_bonus, 0.0) - tor.distance_weight * dist
-        reward = reward + np.where(height_error <= tor.hold_radius_m, tor.hold_bonus, 0.0)
-        worst = -tor.opening_penalty - tor.distance_weight * task.max_distance_l1_m
-        crossed = memory.crossed | first_cross
-    if task.penalize_early_end and failed.any():
-        # every remaining step costs the worst reward a step inside the bounds can earn
-        remaining = np.where(failed, task.max_steps - step, 0)
-        reward = reward + remaining * min(worst, 0.0)
-    # success bookkeeping
-    second_half = step > task.max_steps // 2
-    if second_half.any():
-        sq_error_sum = memory.sq_error_sum_m2 + np.where(second_half, np.einsum("ij,ij->i", err, err), 0.0)
-    else:
-        sq_error_sum = memory.sq_error_sum_m2
-    if task.name == "takeoff":  # the final window is takeoff's criterion only
-        in_window = step > task.max_steps - task.takeoff_window_steps
-        window_max = np.where(in_window, np.maximum(memory.window_max_height_error_m, height_error), 0.0)
-    else:
-        window_max = memory.window_max_height_error_m
-    new_memory = Memory(
-        step=step,
-        prev_height_error_m=height_error,
-        crossed=crossed,
-        sq_error_sum_m2=sq_error_sum,
-        sq_error_count=memory.sq_error_count + second_half,
-        window_max_height_error_m=window_max,
-    )
-    return reward, new_memory
+    `failed` marks episodes that ended this step by crash or leaving the bounds. hover: the
+    paper's eq. (2), -sum|p - target| (or Udacity's 1 - 0.3 sum|p - target|); takeoff: the
+    paper's TOR (TakeoffReward); an early end costs the worst in-bounds step reward for every
+    remaining step (penalize_early_end)."""
+    state = _rows(state)
+    packed = memory.packed.copy()
+    reward = np.empty(state.shape[0])
+    kernels.reward_batch(task.kernel_array, state, packed, np.ascontiguousarray(failed, dtype=np.bool_), reward)
+    return reward, Memory(packed)
 
 
 def truncation(task: TaskConfig, memory: Memory) -> np.ndarray:
     """(N,) bool: the episode has run its full length."""
-    return memory.step >= task.max_steps
+    return memory.packed[:, M.STEP] >= task.max_steps
 
 
 def rms_error_second_half_m(memory: Memory) -> np.ndarray:
     """RMS position error over the second half of the episode (nan before it started)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.sqrt(memory.sq_error_sum_m2 / memory.sq_error_count)
+        return np.sqrt(memory.packed[:, M.SQ_ERROR_SUM] / memory.packed[:, M.SQ_ERROR_COUNT])
 
 
 def success(task: TaskConfig, state: np.ndarray, memory: Memory, failed: np.ndarray) -> np.ndarray:
@@ -218,13 +201,7 @@ def success(task: TaskConfig, state: np.ndarray, memory: Memory, failed: np.ndar
 
     hover: never crashed or out of bounds, RMS position error over the second half <= 0.10 m.
     takeoff: no crash, final height error <= 1 m and <= 2 m over the final 2 s."""
-    complete = (memory.step >= task.max_steps) & ~failed
-    if task.name == "hover":
-        rms = rms_error_second_half_m(memory)
-        return complete & (rms <= task.hover_rms_error_m)
-    final_error = np.abs(task.target_position_enu_m[2] - state[:, S.POS][:, 2])
-    return (
-        complete
-        & (final_error <= task.takeoff_final_error_m)
-        & (memory.window_max_height_error_m <= task.takeoff_window_error_m)
-    )
+    state = _rows(state)
+    out = np.empty(state.shape[0], dtype=np.bool_)
+    kernels.success_batch(task.kernel_array, state, memory.packed, np.ascontiguousarray(failed, dtype=np.bool_), out)
+    return out

@@ -16,10 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from arsquad.sim import control as ctl
-from arsquad.sim import dynamics
-from arsquad.sim.layout import S
+from arsquad.sim.layout import CONTROL_LEVELS, S
 from arsquad.sim.vehicle import VehicleParams
-from arsquad.tasks import core
+from arsquad.tasks import core, kernels
 from arsquad.tasks.config import TaskConfig
 
 
@@ -49,6 +48,10 @@ class EpisodeSpec:
         return ctl.hover_action(self.params, self.control)
 
     @property
+    def control_id(self) -> int:
+        return CONTROL_LEVELS[self.control]
+
+    @property
     def max_delay_steps(self) -> int:
         """The longest action delay the task can draw, in physics steps (0: no delay)."""
         return core.max_action_delay_steps(self.task, self.params.physics_dt_s)
@@ -62,30 +65,24 @@ class EpisodeSpec:
 
 @dataclass(frozen=True)
 class Episodes:
-    """The running state of N episodes: simulator state, task memory and, for tasks with an
-    action delay, each episode's delay and its queue of past commands."""
+    """The running state of N episodes: simulator state, task memory, and each episode's action
+    delay with its queue of commands not yet applied."""
 
     state: np.ndarray  # (N, S.SIZE)
     memory: core.Memory
-    delay_steps: np.ndarray | None = None  # (N,) int64 physics steps; None: no delay
-    past_commands: np.ndarray | None = None  # (N, Q, 4): [:, i] the command of control step t - 1 - i
+    delay_steps: np.ndarray  # (N,) int64 physics steps
+    past_commands: np.ndarray  # (N, Q, 4): [:, i] the command of control step t - 1 - i (Q = 0: no delay)
 
     @property
     def n(self) -> int:
         return self.state.shape[0]
 
     def take(self, idx) -> "Episodes":
-        if self.delay_steps is None:
-            return Episodes(self.state[idx], self.memory.take(idx))
         return Episodes(self.state[idx], self.memory.take(idx), self.delay_steps[idx], self.past_commands[idx])
 
     def put(self, idx, other: "Episodes") -> "Episodes":
-        state = self.state.copy()
-        state[idx] = other.state
-        if self.delay_steps is None:
-            return Episodes(state, self.memory.put(idx, other.memory))
-        delay, past = self.delay_steps.copy(), self.past_commands.copy()
-        delay[idx], past[idx] = other.delay_steps, other.past_commands
+        state, delay, past = self.state.copy(), self.delay_steps.copy(), self.past_commands.copy()
+        state[idx], delay[idx], past[idx] = other.state, other.delay_steps, other.past_commands
         return Episodes(state, self.memory.put(idx, other.memory), delay, past)
 
 
@@ -104,10 +101,7 @@ class StepResult:
 def start(spec: EpisodeSpec, state: np.ndarray, delay_steps: np.ndarray | None = None) -> tuple[Episodes, np.ndarray]:
     """Episodes starting from given states (and action delays in physics steps, default the
     task's shortest); returns them and their first observation."""
-    memory = core.initial_memory(spec.task, state)
-    queue = spec.command_queue_size
-    if queue == 0:
-        return Episodes(state, memory), core.observation(spec.task, state)
+    state = np.array(state, dtype=np.float64, order="C")
     n = state.shape[0]
     if delay_steps is None:
         delay_steps = core.action_delay_steps(spec.task, spec.params.physics_dt_s, np.full((n, core.INIT_NOISE_SIZE), -1.0))
@@ -115,8 +109,8 @@ def start(spec: EpisodeSpec, state: np.ndarray, delay_steps: np.ndarray | None =
     if np.any(delay_steps < 0) or np.any(delay_steps > spec.max_delay_steps):
         raise ValueError(f"action delays must lie in [0, {spec.max_delay_steps}] physics steps")
     hover = ctl.action_to_command(spec.hover_action[None], spec.params, spec.control)
-    past = np.repeat(hover[:, None, :], n, axis=0).repeat(queue, axis=1)
-    return Episodes(state, memory, delay_steps, past), core.observation(spec.task, state)
+    past = np.repeat(hover[:, None, :], n, axis=0).repeat(spec.command_queue_size, axis=1)
+    return Episodes(state, core.initial_memory(spec.task, state), delay_steps, past), core.observation(spec.task, state)
 
 
 def start_from_noise(spec: EpisodeSpec, noise: np.ndarray) -> tuple[Episodes, np.ndarray]:
@@ -130,43 +124,33 @@ def reset(spec: EpisodeSpec, rng: np.random.Generator | None, n: int) -> tuple[E
     return start_from_noise(spec, core.sample_init_noise(spec.task, rng, n))
 
 
-def _fly(spec: EpisodeSpec, episodes: Episodes, command: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """One control period of physics with this step's commands, through the action delay;
-    returns the new states and command queue."""
-    k = spec.physics_steps_per_control
-    if episodes.delay_steps is None:
-        return dynamics.step(episodes.state, command, spec.params, spec.control, n_steps=k), None
-    queue = np.concatenate([command[:, None, :], episodes.past_commands], axis=1)  # [:, i]: step t - i
-    q, r = np.divmod(episodes.delay_steps, k)
-    state = episodes.state.copy()
-    for r_i in np.unique(r):  # the rows sharing a split of the period step together
-        g = np.flatnonzero(r == r_i)
-        s = state[g]
-        if r_i > 0:  # the command before this one still holds for the first r physics steps
-            s = dynamics.step(s, queue[g, q[g] + 1], spec.params, spec.control, n_steps=int(r_i))
-        state[g] = dynamics.step(s, queue[g, q[g]], spec.params, spec.control, n_steps=k - int(r_i))
-    return state, queue[:, :-1]
-
-
 def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResult:
-    """Advance N episodes by one control step with normalised actions (N, 4)."""
-    command = ctl.action_to_command(action, spec.params, spec.control)
-    state, past_commands = _fly(spec, episodes, command)
-    crashed, out = core.termination(spec.task, state)
-    failed = crashed | out
-    reward, memory = core.step_reward(spec.task, state, episodes.memory, failed)
-    truncated = core.truncation(spec.task, memory) & ~failed
-    ended = failed | truncated
-    success = core.success(spec.task, state, memory, failed) if ended.any() else np.zeros_like(ended)
+    """Advance N episodes by one control step with normalised actions (N, 4): one compiled call
+    (tasks.kernels.control_step) for the command map, physics, delay and task."""
+    a = np.ascontiguousarray(action, dtype=np.float64)
+    n = episodes.n
+    if a.shape != (n, ctl.ACTION_SIZE):
+        raise ValueError(f"actions must have shape ({n}, {ctl.ACTION_SIZE}), got {a.shape}")
+    state, past, packed = episodes.state.copy(), episodes.past_commands.copy(), episodes.memory.packed.copy()
+    obs = np.empty((n, core.O.SIZE))
+    reward = np.empty(n)
+    flags = np.zeros((n, kernels.F_SIZE))
+    ok = kernels.control_step(
+        state, past, episodes.delay_steps, packed, a, obs, reward, flags, spec.control_id,
+        spec.params.kernel_array, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array,
+    )  # fmt: skip
+    if not ok:
+        raise ValueError("actions must be finite (got NaN or inf)")
+    crashed, out = flags[:, kernels.F_CRASHED] > 0.5, flags[:, kernels.F_OUT] > 0.5
     return StepResult(
-        episodes=Episodes(state, memory, episodes.delay_steps, past_commands),
-        obs=core.observation(spec.task, state),
+        episodes=Episodes(state, core.Memory(packed), episodes.delay_steps, past),
+        obs=obs,
         reward=reward,
-        terminated=failed,
-        truncated=truncated,
+        terminated=crashed | out,
+        truncated=flags[:, kernels.F_TRUNCATED] > 0.5,
         crashed=crashed,
         out_of_bounds=out,
-        success=success,
+        success=flags[:, kernels.F_SUCCESS] > 0.5,
     )
 
 

@@ -1,0 +1,173 @@
+"""Fused rollouts: a batch of episodes under linear policies, run to their ends in one compiled call.
+
+Per episode and control step, inside the compiled loop: the observation, the linear policy
+a = clip(offset + M diag(1/std) (obs - mean), -1, 1) (policy.act's arithmetic, term by term in
+the same order, so the actions are bit for bit those of `act`), the action -> command map, the
+physics through the action delay (sim.dynamics.advance_row), and the task's termination, reward,
+memory and success (tasks.kernels): no Python per step. ARS training (backend.LocalBackend) and
+evaluation (evaluate.evaluate) run through here; the results equal the step-by-step path
+(tasks.rollout over tasks.episode.step) exactly.
+
+Large batches are split across threads in blocks of whole episodes (sim.dynamics.run_in_blocks);
+NUMBA_NUM_THREADS=1, as the sweep's workers set it, keeps everything on one thread.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from arsquad.ars.normalizer import StatAccumulator
+from arsquad.sim import dynamics
+from arsquad.sim.control import command_from_action_row
+from arsquad.tasks import kernels
+from arsquad.tasks.core import O
+from arsquad.tasks.episode import EpisodeSpec, Episodes
+from arsquad.tasks.rollout import RolloutResult
+
+_F_CRASHED, _F_OUT, _F_TRUNCATED, _F_SUCCESS, _F_SIZE = (
+    kernels.F_CRASHED, kernels.F_OUT, kernels.F_TRUNCATED, kernels.F_SUCCESS, kernels.F_SIZE,
+)  # fmt: skip
+_M_STEP, _M_SQ_SUM, _M_SQ_COUNT = kernels.M.STEP, kernels.M.SQ_ERROR_SUM, kernels.M.SQ_ERROR_COUNT
+_T_MAX_STEPS = kernels.T.MAX_STEPS
+_OBS = O.SIZE
+# a fused rollout of fewer episodes stays on one thread: measured on 2 cores (tools/bench_train.py
+# --threads-crossover), 2 threads pay from about this many x500 episodes of 250 control steps
+PARALLEL_MIN_EPISODES = 32
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def _rollout_block(state, past, delay, mem, policy_of, record, returns, steps, flags, rms, final_err,
+                   weights, offset, mean, inv_std, level, p, dt, k, ta):  # fmt: skip
+    """Run every row's episode to its end, in place. Row arrays first (split across threads),
+    then what all rows share. Returns -1, or the first row whose action was not finite."""
+    w = dynamics.new_work()
+    queue = kernels.new_queue(past)
+    obs = np.empty((1, _OBS))
+    z = np.empty(_OBS)
+    a = np.empty((1, 4))
+    fl = np.zeros(_F_SIZE)
+    decay_up, decay_down = dynamics.lag_decays(p, dt)
+    max_steps = int(ta[_T_MAX_STEPS])
+    keep_obs = record.shape[1] > 0
+    n_obs = weights.shape[2]
+    for e in range(state.shape[0]):
+        pol = policy_of[e]
+        kernels.observe_row(ta, state, e, obs, 0)
+        total = 0.0
+        for t in range(max_steps):
+            if keep_obs:
+                for j in range(n_obs):
+                    record[e, t, j] = obs[0, j]
+            # the policy, in policy.linear_actions' order of operations
+            for j in range(n_obs):
+                z[j] = (obs[0, j] - mean[j]) * inv_std[j]
+            for i in range(4):
+                acc = weights[pol, i, 0] * z[0]
+                for j in range(1, n_obs):
+                    acc = acc + weights[pol, i, j] * z[j]
+                v = offset[i] + acc
+                a[0, i] = min(max(v, -1.0), 1.0) if math.isfinite(v) else v
+            if not command_from_action_row(a, 0, level, p, queue, 0):
+                return e
+            kernels.fly_row(state, e, queue, past, delay[e], level, p, dt, k, decay_up, decay_down, w)
+            total += kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
+            if fl[_F_CRASHED] > 0.5 or fl[_F_OUT] > 0.5 or fl[_F_TRUNCATED] > 0.5:
+                break
+        returns[e] = total
+        steps[e] = int(mem[e, _M_STEP])
+        for c in range(_F_SIZE):
+            flags[e, c] = fl[c]
+        rms[e] = math.sqrt(mem[e, _M_SQ_SUM] / mem[e, _M_SQ_COUNT])
+        final_err[e] = math.sqrt(obs[0, 0] * obs[0, 0] + obs[0, 1] * obs[0, 1] + obs[0, 2] * obs[0, 2])
+    return -1
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _accumulate_after_first(record, steps, shift, total, total_sq):
+    """StatAccumulator.add for control steps 1, 2, ... in the order the step-by-step rollout adds
+    them (per step, the running episodes in batch order); returns the number of states."""
+    count = 0
+    n, horizon, dim = record.shape
+    row = np.empty(dim)
+    row_sq = np.empty(dim)
+    for t in range(1, horizon):
+        first = True
+        for e in range(n):
+            if steps[e] <= t:
+                continue
+            count += 1
+            for j in range(dim):
+                d = record[e, t, j] - shift[j]
+                if first:
+                    row[j] = d
+                    row_sq[j] = d * d
+                else:
+                    row[j] += d
+                    row_sq[j] += d * d
+            first = False
+        if not first:
+            for j in range(dim):
+                total[j] += row[j]
+                total_sq[j] += row_sq[j]
+    return count
+
+
+def rollout_linear(
+    spec: EpisodeSpec,
+    episodes: Episodes,
+    weights: np.ndarray,
+    offset: np.ndarray,
+    mean: np.ndarray,
+    inv_std: np.ndarray,
+    policy_of: np.ndarray | None = None,
+    keep_observations: bool = False,
+) -> tuple[RolloutResult, np.ndarray]:
+    """Run every episode to termination or truncation under linear policies: weights (4, n)
+    shared by all, or (P, 4, n) with policy_of (N,) naming each episode's policy. Returns the
+    outcome (no traces) and, with keep_observations, the observations each policy acted on
+    (N, max_steps, O.SIZE; rows past an episode's end are unused), else an empty array."""
+    n = episodes.n
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    if w.ndim == 2:
+        w = w[None]
+        policy_of = np.zeros(n, dtype=np.int64)
+    policy_of = np.ascontiguousarray(policy_of, dtype=np.int64)
+    if w.shape[1:] != (4, _OBS) or policy_of.shape != (n,) or (n and not 0 <= policy_of.min() <= policy_of.max() < len(w)):
+        raise ValueError(f"weights must be (4, {_OBS}) or (P, 4, {_OBS}) with policy_of (N,) in [0, P)")
+    state = episodes.state.copy()
+    past = episodes.past_commands.copy()
+    mem = episodes.memory.packed.copy()
+    record = np.empty((n, spec.task.max_steps if keep_observations else 0, _OBS))
+    returns, steps = np.empty(n), np.empty(n, dtype=np.int64)
+    flags, rms, final_err = np.empty((n, _F_SIZE)), np.empty(n), np.empty(n)
+    f64 = np.float64
+    shared = (
+        w, np.ascontiguousarray(offset, dtype=f64), np.ascontiguousarray(mean, dtype=f64),
+        np.ascontiguousarray(inv_std, dtype=f64), spec.control_id, spec.params.kernel_array,
+        spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array,
+    )  # fmt: skip
+    rows = (state, past, episodes.delay_steps, mem, policy_of, record, returns, steps, flags, rms, final_err)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bad = dynamics.run_in_blocks(_rollout_block, n, PARALLEL_MIN_EPISODES, rows, shared)
+    if any(b >= 0 for b in bad):
+        raise ValueError("actions must be finite (got NaN or inf)")
+    result = RolloutResult(
+        returns, steps, flags[:, _F_SUCCESS] > 0.5, flags[:, _F_CRASHED] > 0.5, flags[:, _F_OUT] > 0.5,
+        rms, final_err, {},
+    )  # fmt: skip
+    return result, record
+
+
+def state_statistics(record: np.ndarray, steps: np.ndarray) -> StatAccumulator:
+    """The statistics of the observations the policies acted on (rollout_linear's record and
+    the episodes' steps), summed in the order of the step-by-step rollout's observer (equal to
+    it bit for bit)."""
+    acc = StatAccumulator(record.shape[2])
+    if record.shape[0] == 0 or record.shape[1] == 0:
+        return acc
+    acc.add(np.ascontiguousarray(record[:, 0]))  # every episode acts at step 0
+    acc.count += _accumulate_after_first(record, np.ascontiguousarray(steps, dtype=np.int64), acc.shift, acc.total, acc.total_sq)
+    return acc

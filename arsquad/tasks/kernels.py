@@ -1,0 +1,296 @@
+"""The task definitions, compiled: observation, termination, reward, success per environment row.
+
+These row functions are the tasks' only implementation. tasks.core calls them over a batch (the
+envs, the MAVLink pilot's per-step reward), tasks.episode's control step calls them after the
+physics, and the ARS fused rollout (ars.fused) calls them inside its one compiled loop, so a
+reward means the same everywhere.
+
+A task travels as a float64 array (layout T, from `task_array`), the memory of an episode as a
+float64 row (layout M; counts are exact in float64).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from arsquad.sim import dynamics
+from arsquad.sim.control import command_from_action_row
+from arsquad.sim.layout import S
+from arsquad.tasks.config import TaskConfig
+
+_S_POS0, _S_VEL0, _S_QUAT0, _S_RATES0, _S_CRASHED = S.POS0, S.VEL0, S.QUAT0, S.RATES0, S.CRASHED
+
+
+class T:
+    """Indices into task_array(task)."""
+
+    IS_TAKEOFF = 0
+    TARGET0 = 1  # (3) target position, ENU m
+    BOUNDS_MIN0 = 4  # (3)
+    BOUNDS_MAX0 = 7  # (3)
+    MAX_STEPS = 10
+    HALF_STEPS = 11  # max_steps // 2: the second half starts after it
+    PENALIZE = 12  # 1.0: an early end costs min(worst, 0) per remaining step
+    WORST = 13  # min(worst step reward inside the bounds, 0)
+    HOVER_WEIGHT = 14  # hover reward = offset - weight * sum|p - target|
+    HOVER_OFFSET = 15
+    CLOSING = 16  # takeoff reward terms (TakeoffReward)
+    OPENING = 17
+    DEADBAND = 18
+    CROSSING = 19
+    DISTANCE_WEIGHT = 20
+    HOLD_BONUS = 21
+    HOLD_RADIUS = 22
+    WINDOW_START = 23  # max_steps - takeoff window steps: the final window starts after it
+    HOVER_RMS = 24  # success thresholds, m
+    FINAL_ERROR = 25
+    WINDOW_ERROR = 26
+    SIZE = 27
+
+
+class M:
+    """Columns of an episode's memory row (what tasks.core.Memory holds)."""
+
+    STEP = 0  # control steps taken
+    PREV_HEIGHT_ERROR = 1  # |target z - z| after the previous step (takeoff)
+    CROSSED = 2  # 1.0 once the target height was reached (takeoff)
+    SQ_ERROR_SUM = 3  # sum of squared position errors over the second half (hover)
+    SQ_ERROR_COUNT = 4
+    WINDOW_MAX = 5  # max |target z - z| over the final window (takeoff)
+    SIZE = 6
+
+
+def task_array(task: TaskConfig) -> np.ndarray:
+    """The task as the compiled functions read it (layout T)."""
+    a = np.zeros(T.SIZE)
+    tor = task.takeoff
+    takeoff = task.name == "takeoff"
+    a[T.IS_TAKEOFF] = float(takeoff)
+    a[T.TARGET0 : T.TARGET0 + 3] = task.target_position_enu_m
+    a[T.BOUNDS_MIN0 : T.BOUNDS_MIN0 + 3] = task.bounds_min_enu_m
+    a[T.BOUNDS_MAX0 : T.BOUNDS_MAX0 + 3] = task.bounds_max_enu_m
+    a[T.MAX_STEPS] = task.max_steps
+    a[T.HALF_STEPS] = task.max_steps // 2
+    a[T.PENALIZE] = float(task.penalize_early_end)
+    # eq. (2): R = R - sum|(x, y, z) - (tx, ty, tz)|; Udacity: 1 - 0.3 sum|...|
+    weight, offset = (1.0, 0.0) if task.reward == "l1" else (0.3, 1.0)
+    a[T.HOVER_WEIGHT], a[T.HOVER_OFFSET] = weight, offset
+    if takeoff:
+        worst = -tor.opening_penalty - tor.distance_weight * task.max_distance_l1_m
+    else:
+        worst = offset - weight * task.max_distance_l1_m
+    a[T.WORST] = min(worst, 0.0)
+    a[T.CLOSING], a[T.OPENING], a[T.DEADBAND] = tor.closing_reward, tor.opening_penalty, tor.deadband_m
+    a[T.CROSSING], a[T.DISTANCE_WEIGHT] = tor.crossing_bonus, tor.distance_weight
+    a[T.HOLD_BONUS], a[T.HOLD_RADIUS] = tor.hold_bonus, tor.hold_radius_m
+    a[T.WINDOW_START] = task.max_steps - task.takeoff_window_steps
+    a[T.HOVER_RMS] = task.hover_rms_error_m
+    a[T.FINAL_ERROR], a[T.WINDOW_ERROR] = task.takeoff_final_error_m, task.takeoff_window_error_m
+    return a
+
+
+# layout indices as module constants: the compiled functions read them as literals
+_T_BOUNDS_MAX0 = T.BOUNDS_MAX0
+_T_BOUNDS_MIN0 = T.BOUNDS_MIN0
+_T_CLOSING = T.CLOSING
+_T_CROSSING = T.CROSSING
+_T_DEADBAND = T.DEADBAND
+_T_DISTANCE_WEIGHT = T.DISTANCE_WEIGHT
+_T_FINAL_ERROR = T.FINAL_ERROR
+_T_HALF_STEPS = T.HALF_STEPS
+_T_HOLD_BONUS = T.HOLD_BONUS
+_T_HOLD_RADIUS = T.HOLD_RADIUS
+_T_HOVER_OFFSET = T.HOVER_OFFSET
+_T_HOVER_RMS = T.HOVER_RMS
+_T_HOVER_WEIGHT = T.HOVER_WEIGHT
+_T_IS_TAKEOFF = T.IS_TAKEOFF
+_T_MAX_STEPS = T.MAX_STEPS
+_T_OPENING = T.OPENING
+_T_PENALIZE = T.PENALIZE
+_T_TARGET0 = T.TARGET0
+_T_WINDOW_ERROR = T.WINDOW_ERROR
+_T_WINDOW_START = T.WINDOW_START
+_T_WORST = T.WORST
+_M_CROSSED = M.CROSSED
+_M_PREV_HEIGHT_ERROR = M.PREV_HEIGHT_ERROR
+_M_SQ_ERROR_COUNT = M.SQ_ERROR_COUNT
+_M_SQ_ERROR_SUM = M.SQ_ERROR_SUM
+_M_STEP = M.STEP
+_M_WINDOW_MAX = M.WINDOW_MAX
+
+
+# ---- the task, per row -------------------------------------------------------------------------
+# Rows are addressed as (2-D array, row index), never sliced into views: the fused loops call these
+# per control step, where a view's reference counting would cost more than the task itself.
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def observe_row(ta, st, e, obs, o):
+    """obs[o] (13,) = position error, velocity, quaternion with w >= 0, body rates (tasks.core.O)
+    of the state row st[e]."""
+    for i in range(3):
+        obs[o, i] = st[e, _S_POS0 + i] - ta[_T_TARGET0 + i]
+        obs[o, 3 + i] = st[e, _S_VEL0 + i]
+        obs[o, 10 + i] = st[e, _S_RATES0 + i]
+    flip = st[e, _S_QUAT0] < 0  # q and -q are one rotation
+    for i in range(4):
+        obs[o, 6 + i] = -st[e, _S_QUAT0 + i] if flip else st[e, _S_QUAT0 + i]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def terminate_row(ta, st, e):
+    """(crashed, out_of_bounds) of st[e]: either ends the episode as a failure (the floor counts)."""
+    out = False
+    for i in range(3):
+        p = st[e, _S_POS0 + i]
+        if p <= ta[_T_BOUNDS_MIN0 + i] or p > ta[_T_BOUNDS_MAX0 + i]:
+            out = True
+    return st[e, _S_CRASHED] > 0.5, out
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def reward_row(ta, st, e, mem, failed):
+    """The reward of the control step that ended in state row st[e]; updates the memory row
+    mem[e] (layout M)."""
+    e0 = st[e, _S_POS0] - ta[_T_TARGET0]
+    e1 = st[e, _S_POS0 + 1] - ta[_T_TARGET0 + 1]
+    e2 = st[e, _S_POS0 + 2] - ta[_T_TARGET0 + 2]
+    dist = abs(e0) + abs(e1) + abs(e2)
+    height_error = abs(e2)
+    step = mem[e, _M_STEP] + 1.0
+    if ta[_T_IS_TAKEOFF] < 0.5:
+        reward = ta[_T_HOVER_OFFSET] - ta[_T_HOVER_WEIGHT] * dist
+    else:
+        # the paper's TOR: closing/opening per step outside the deadband, one crossing bonus
+        change = height_error - mem[e, _M_PREV_HEIGHT_ERROR]
+        reward = ta[_T_CLOSING] if change < -ta[_T_DEADBAND] else 0.0
+        reward = reward - (ta[_T_OPENING] if change > ta[_T_DEADBAND] else 0.0)
+        first_cross = e2 >= 0.0 and mem[e, _M_CROSSED] < 0.5
+        reward = reward + (ta[_T_CROSSING] if first_cross else 0.0) - ta[_T_DISTANCE_WEIGHT] * dist
+        reward = reward + (ta[_T_HOLD_BONUS] if height_error <= ta[_T_HOLD_RADIUS] else 0.0)
+        if first_cross:
+            mem[e, _M_CROSSED] = 1.0
+        # the final window is takeoff's criterion only
+        if step > ta[_T_WINDOW_START]:
+            mem[e, _M_WINDOW_MAX] = max(mem[e, _M_WINDOW_MAX], height_error)
+        else:
+            mem[e, _M_WINDOW_MAX] = 0.0
+    if failed and ta[_T_PENALIZE] > 0.5:
+        # every remaining step costs the worst reward a step inside the bounds can earn
+        reward = reward + (ta[_T_MAX_STEPS] - step) * ta[_T_WORST]
+    if step > ta[_T_HALF_STEPS]:  # success bookkeeping: the second half's squared errors
+        mem[e, _M_SQ_ERROR_SUM] = mem[e, _M_SQ_ERROR_SUM] + (e0 * e0 + e1 * e1 + e2 * e2)
+        mem[e, _M_SQ_ERROR_COUNT] += 1.0
+    mem[e, _M_STEP] = step
+    mem[e, _M_PREV_HEIGHT_ERROR] = height_error
+    return reward
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def success_row(ta, st, e, mem, failed):
+    """Meaningful on an episode's last step. hover: full length, no failure, RMS position error
+    over the second half <= hover_rms_error_m; takeoff: full length, no failure, final height
+    error and the final window's largest height error within their thresholds."""
+    if failed or mem[e, _M_STEP] < ta[_T_MAX_STEPS]:
+        return False
+    if ta[_T_IS_TAKEOFF] < 0.5:
+        return math.sqrt(mem[e, _M_SQ_ERROR_SUM] / mem[e, _M_SQ_ERROR_COUNT]) <= ta[_T_HOVER_RMS]
+    final_error = abs(ta[_T_TARGET0 + 2] - st[e, _S_POS0 + 2])
+    return final_error <= ta[_T_FINAL_ERROR] and mem[e, _M_WINDOW_MAX] <= ta[_T_WINDOW_ERROR]
+
+
+# ---- batches of rows (tasks.core's functions) --------------------------------------------------
+@numba.njit(cache=True, error_model="numpy")
+def observe_batch(ta, state, obs):
+    for e in range(state.shape[0]):
+        observe_row(ta, state, e, obs, e)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def terminate_batch(ta, state, crashed, out):
+    for e in range(state.shape[0]):
+        crashed[e], out[e] = terminate_row(ta, state, e)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def reward_batch(ta, state, mem, failed, reward):
+    for e in range(state.shape[0]):
+        reward[e] = reward_row(ta, state, e, mem, failed[e])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def success_batch(ta, state, mem, failed, success):
+    for e in range(state.shape[0]):
+        success[e] = success_row(ta, state, e, mem, failed[e])
+
+
+# ---- one control step: physics through the action delay, then the task --------------------------
+# flags columns of task_step_row's output
+F_CRASHED, F_OUT, F_TRUNCATED, F_SUCCESS, F_SIZE = 0, 1, 2, 3, 4
+
+
+@numba.njit(cache=True)
+def new_queue(past):
+    """A work array for fly_row: room for this step's command and the Q past ones."""
+    return np.empty((past.shape[1] + 1, 4))
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def fly_row(st, e, queue, past, delay, level, p, dt, k, decay_up, decay_down, w):
+    """One control period of physics for the state row st[e] with this step's command in
+    queue[0], through the action delay: with delay = q k + r physics steps, the command of step
+    t - q - 1 for the first r physics steps, that of t - q for the rest. past[e] (Q, 4) holds the
+    commands of steps t - 1, t - 2, ... (Q = 0: no delay) and is shifted by one."""
+    n_past = past.shape[1]
+    if n_past == 0:
+        dynamics.advance_row(st, e, queue, 0, level, p, dt, k, decay_up, decay_down, w)
+        return
+    for i in range(n_past):
+        for c in range(4):
+            queue[1 + i, c] = past[e, i, c]
+    q = delay // k
+    r = delay - q * k
+    if r > 0:
+        dynamics.advance_row(st, e, queue, q + 1, level, p, dt, r, decay_up, decay_down, w)
+    dynamics.advance_row(st, e, queue, q, level, p, dt, k - r, decay_up, decay_down, w)
+    for i in range(n_past):
+        for c in range(4):
+            past[e, i, c] = queue[i, c]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def task_step_row(ta, st, e, mem, obs, o, flags):
+    """After the physics of a control step: termination, reward, memory, truncation, success,
+    the next observation into obs[o]. Returns the reward; flags (F_SIZE,) as 0.0/1.0."""
+    crashed, out = terminate_row(ta, st, e)
+    failed = crashed or out
+    reward = reward_row(ta, st, e, mem, failed)
+    truncated = (not failed) and mem[e, _M_STEP] >= ta[_T_MAX_STEPS]
+    flags[F_CRASHED] = 1.0 if crashed else 0.0
+    flags[F_OUT] = 1.0 if out else 0.0
+    flags[F_TRUNCATED] = 1.0 if truncated else 0.0
+    flags[F_SUCCESS] = 1.0 if (truncated and success_row(ta, st, e, mem, failed)) else 0.0
+    observe_row(ta, st, e, obs, o)
+    return reward
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def control_step(state, past, delay, mem, action, obs, reward, flags, level, p, dt, k, ta):
+    """One control step of N episodes in place: normalised actions (N, 4) -> commands -> physics
+    (with the action delay) -> task. Returns False if an action was not finite (nothing of
+    that row is changed)."""
+    w = dynamics.new_work()
+    queue = new_queue(past)
+    fl = np.zeros(F_SIZE)
+    decay_up, decay_down = dynamics.lag_decays(p, dt)
+    ok = True
+    for e in range(state.shape[0]):
+        if not command_from_action_row(action, e, level, p, queue, 0):
+            ok = False
+            continue
+        fly_row(state, e, queue, past, delay[e], level, p, dt, k, decay_up, decay_down, w)
+        reward[e] = task_step_row(ta, state, e, mem, obs, e, fl)
+        for c in range(F_SIZE):
+            flags[e, c] = fl[c]
+    return ok
