@@ -9,14 +9,13 @@ from arsquad.ars.policy import load
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
 EXPECTED = ["hover-udacity-motors", "takeoff-udacity-motors", "hover-x500-motors", "hover-x500-ctbr",
-            "hover-crazyflie-motors"]  # fmt: skip
+            "hover-crazyflie-motors", "hover-px4-sih-ctbr", "hover-ardupilot-quad-ctbr"]  # fmt: skip
 
 
 @pytest.mark.parametrize("name", EXPECTED)
 def test_shipped_policy_succeeds_on_100_randomised_episodes(name):
     policy = load(POLICIES / f"{name}.yaml")
-    task, vehicle, control = name.split("-")
-    assert (policy.task, policy.vehicle, policy.control) == (task, vehicle, control)
+    assert f"{policy.task}-{policy.vehicle}-{policy.control}" == name  # vehicle names may hold a "-"
     spec = evaluate.policy_spec(policy, randomize=True)
     # seed 2024: other starts than the training run's own evaluation episodes
     summary = evaluate.evaluate(spec, policy, episodes=100, seed=2024).summary()
