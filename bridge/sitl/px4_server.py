@@ -16,7 +16,6 @@ One step of 4 ms (PX4's 250 Hz IMU):
 
 from __future__ import annotations
 
-import logging
 import math
 import select
 import socket
@@ -35,8 +34,6 @@ from bridge.sitl import px4_messages as pm
 from bridge.sitl.px4_airframe import IMU_PERIOD_US as STEP_US  # PX4's IMU period in SITL
 from bridge.sitl.px4_airframe import MotorMap
 from bridge.sitl.px4_sensors import SensorNoise, gps_fix, imu_baro
-
-log = logging.getLogger("bridge.sitl.px4")
 
 SIMULATOR_PORT = 4560  # PX4 instance N connects to 4560 + N
 MAG_BARO_EVERY = 5  # steps: 50 Hz
