@@ -110,6 +110,21 @@ class ArduCopterClient:
     def takeoff(self, altitude_m: float) -> None:
         self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m)
 
+    def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET; waits for ArduCopter's PARAM_VALUE echo with the new value."""
+        self.last.pop("PARAM_VALUE", None)
+        self.link.mav.param_set_send(1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32)
+
+        def echoed() -> bool:
+            p = self.last.get("PARAM_VALUE")
+            return p is not None and p.param_id == name and p.param_value == value
+
+        self.wait(echoed, 10.0, f"PARAM_VALUE {name} = {value}")
+
+    def attitude_target(self, thrust: float, rates_frd_rad_s=(0.0, 0.0, 0.0)) -> None:
+        """SET_ATTITUDE_TARGET with body rates and thrust, the attitude ignored (type_mask 128)."""
+        self.link.mav.set_attitude_target_send(0, 1, 1, 128, [1.0, 0.0, 0.0, 0.0], *rates_frd_rad_s, thrust)
+
     def local_ned(self):
         """(time s since boot, x, y, z) of the last LOCAL_POSITION_NED, or None."""
         p = self.last.get("LOCAL_POSITION_NED")

@@ -26,6 +26,7 @@ from tests.sitl.ardupilot_side import ArduCopterClient, mav
 SPEEDUP = 50  # an upper bound: in lockstep ArduCopter runs as fast as the replies come
 HOLD_S = 10.0  # simulated seconds of GUIDED position hold checked
 HOLD_TOLERANCE_M = 0.5
+G = 9.81
 
 
 @pytest.fixture
@@ -62,8 +63,9 @@ def flight():
         assert folder is None or not folder.exists()
 
 
-def test_guided_takeoff_hold_and_land_on_our_x500(flight):
+def test_guided_takeoff_hold_thrust_and_land_on_our_x500(flight):
     physics, server, first_packets, client = flight
+    params = physics.params
     client.wait(lambda: "HEARTBEAT" in client.last, 20.0, "HEARTBEAT")
     hb = client.last["HEARTBEAT"]
     assert (hb.autopilot, hb.type) == (3, 2)  # ArduPilot, quadrotor
@@ -97,6 +99,18 @@ def test_guided_takeoff_hold_and_land_on_our_x500(flight):
     assert worst_estimate <= HOLD_TOLERANCE_M, f"estimate strayed {worst_estimate:.3f} m"
     assert worst_truth <= HOLD_TOLERANCE_M, f"truth strayed {worst_truth:.3f} m"
     assert physics.state[0, S.CRASHED] == 0.0
+
+    # GUID_OPTIONS bit 3, thrust as thrust: ArduCopter's thrust is our ctbr collective (fraction of
+    # the rotors' max thrust); at hover_collective_thrust it holds, 0.1 more climbs at 0.1/hover g
+    client.set_param("GUID_OPTIONS", 8)
+    for extra, accel_up_m_s2 in ((0.0, 0.0), (0.1, 0.1 / params.hover_collective_thrust * G)):
+        t_start, v_start = client.local_ned()[0], physics.state[0, S.VEL][2]
+        while client.local_ned()[0] < t_start + 1.0:
+            client.attitude_target(params.hover_collective_thrust + extra)
+            client.pump(0.02)
+        dt = client.local_ned()[0] - t_start
+        assert (physics.state[0, S.VEL][2] - v_start) / dt == pytest.approx(accel_up_m_s2, abs=0.1), extra
+    client.set_param("GUID_OPTIONS", 0)
 
     client.set_mode("LAND")
     client.wait(lambda: not client.armed(), 120.0, "disarm after LAND")
