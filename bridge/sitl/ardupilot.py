@@ -413,6 +413,17 @@ def arducopter_command(
     return cmd
 
 
+def check_arducopter(binary) -> Path:
+    """The binary as a Path if it is an executable file with ArduPilot's copter.parm beside it;
+    ValueError saying which is missing."""
+    binary = Path(binary)
+    if not binary.is_file() or not os.access(binary, os.X_OK):
+        raise ValueError(f"{binary} is not an executable file (the arducopter SITL binary)")
+    if not (binary.parent / "copter.parm").is_file():
+        raise ValueError(f"{binary.parent / 'copter.parm'} not found: ArduPilot's copter.parm must lie beside the binary")
+    return binary
+
+
 class ArduCopterProcess:
     """ArduCopter SITL in a fresh temporary folder (its eeprom, logs and our parameter file), its
     output in arducopter.log there; stopped by its pid (SIGTERM, then SIGKILL) and the folder
@@ -444,9 +455,7 @@ class ArduCopterProcess:
         return self.folder / "arducopter.log"
 
     def start(self) -> "ArduCopterProcess":
-        copter_parm = self.binary.parent / "copter.parm"
-        if not copter_parm.is_file():
-            raise FileNotFoundError(f"{copter_parm} not found: ArduPilot's copter.parm must lie beside the binary")
+        copter_parm = check_arducopter(self.binary).parent / "copter.parm"
         self.folder = Path(tempfile.mkdtemp(prefix=f"arsquad-arducopter-{self.instance}-"))
         ours = self.folder / f"{self.params.name}.parm"
         ours.write_text(parameter_file_text(self.params))

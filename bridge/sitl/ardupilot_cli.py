@@ -79,6 +79,7 @@ def cmd_ardupilot(args: argparse.Namespace) -> int:
         extra = dict(_name_value(text) for text in args.param)
         copter = None
         if args.arducopter:
+            ap.check_arducopter(args.arducopter)
             copter = ap.ArduCopterProcess(args.arducopter, params, args.instance, args.speedup, mavlink, extra_params=extra)
             ap.arducopter_command(copter.binary, [], args.instance, args.speedup, mavlink)  # checks the options
         elif args.mavlink or args.param:
@@ -134,7 +135,7 @@ def cmd_ardupilot(args: argparse.Namespace) -> int:
         server.close()
     wall = time.monotonic() - start
     print(
-        f"arsquad sitl ardupilot: {physics.frames} frames, {physics.time_s:.1f} s simulated in {wall:.1f} s wall"
+        f"arsquad sitl ardupilot: {physics.frames} frames, {physics.elapsed_s:.1f} s simulated in {wall:.1f} s wall"
         f" ({physics.frames / wall if wall > 0 else 0.0:.0f} frames/s), {physics.restarts} restarts,"
         f" {server.bad_packets} bad packets" + (f" (last: {server.last_error})" if server.bad_packets else ""),
         flush=True,

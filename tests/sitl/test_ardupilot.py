@@ -323,15 +323,22 @@ def test_rate_gains_reproduce_the_vehicles_own():
     assert p["MOT_THST_HOVER"] == pytest.approx(params.hover_motor_command**2, abs=1e-4)
 
 
-def test_cli_prints_params_and_refuses_bad_options(capsys):
+def test_cli_prints_params_and_refuses_bad_options(capsys, tmp_path):
     assert ardupilot_cli.main(["--vehicle", "x500", "--print-params"]) == 0
     assert capsys.readouterr().out == ap.parameter_file_text(load_vehicle("x500"))
     assert ardupilot_cli.main(["--mavlink", "udpout:127.0.0.1:14550"]) == 2
     assert "--mavlink and --param need --arducopter" in capsys.readouterr().err
-    assert ardupilot_cli.main(["--arducopter", "/x/arducopter", "--param", "SERVO_32_ENABLE"]) == 2
+    assert ardupilot_cli.main(["--arducopter", "/nonexistent/arducopter", "--param", "SERVO_32_ENABLE"]) == 2
     assert "expected NAME=VALUE" in capsys.readouterr().err
-    args = ["--arducopter", "/nonexistent/arducopter", "--mavlink", "udpin:0.0.0.0:14550"]
-    assert ardupilot_cli.main(args) == 2
+    assert ardupilot_cli.main(["--arducopter", "/nonexistent/arducopter"]) == 2
+    assert "/nonexistent/arducopter is not an executable file" in capsys.readouterr().err
+    fake = tmp_path / "arducopter"
+    fake.write_text("#!/bin/sh\n")
+    fake.chmod(0o755)
+    assert ardupilot_cli.main(["--arducopter", str(fake)]) == 2
+    assert "copter.parm must lie beside the binary" in capsys.readouterr().err
+    (tmp_path / "copter.parm").write_text("FRAME_CLASS 1\n")
+    assert ardupilot_cli.main(["--arducopter", str(fake), "--mavlink", "udpin:0.0.0.0:14550"]) == 2
     assert "use udpout:HOST:PORT" in capsys.readouterr().err
 
 
