@@ -200,3 +200,13 @@ def test_body_rates_convert_with_the_attitude(rng):
         lhs = F.quat_enu_flu_to_ned_frd(F.quat_multiply(q, dq_flu))
         rhs = F.quat_canonical(F.quat_multiply(F.quat_enu_flu_to_ned_frd(q), dq_frd))
         np.testing.assert_allclose(lhs, rhs, atol=ATOL)
+
+
+def test_one_quaternion_gives_the_batched_matrix_bit_for_bit():
+    """quat_to_matrix's single-quaternion path (Python floats) is the batched arithmetic."""
+    rng = np.random.default_rng(7)
+    q = rng.normal(size=(500, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    batched = frames.quat_to_matrix(q)
+    assert np.array_equal(np.array([frames.quat_to_matrix(qi) for qi in q]), batched)
+    assert frames.quat_to_matrix(q[0]).shape == (3, 3)
