@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from arsquad.sim.vehicle import vehicle_names
+
 
 def run(*args, check=True, timeout=120):
     p = subprocess.run([sys.executable, "-m", "arsquad.cli", *args], capture_output=True, text=True, timeout=timeout)
@@ -24,7 +26,7 @@ def test_help(verb):
 def test_vehicles_lists_presets_with_key_figures():
     rows = json.loads(run("vehicles", "--json").stdout)
     by_name = {r["name"]: r for r in rows}
-    assert set(by_name) == {"udacity", "x500", "crazyflie"}
+    assert set(by_name) == set(vehicle_names()) >= {"udacity", "x500", "crazyflie", "px4-sih", "ardupilot-quad"}
     assert by_name["udacity"]["thrust_to_weight"] == pytest.approx(4.96, abs=0.01)
     assert by_name["crazyflie"]["thrust_to_weight"] == pytest.approx(2.25, abs=0.01)
     assert by_name["udacity"]["hover_rotor_speed_rad_s"] / (2 * 3.14159265) == pytest.approx(404, abs=1)
