@@ -23,5 +23,7 @@ if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
     "$VENV/bin/rerun" analytics disable >/dev/null 2>&1 || true
     echo "$WANT" > "$STAMP"
 fi
+# compile the numba kernels into their on-disk cache once (again when sources, numba or CPU change)
+"$VENV/bin/python" -m arsquad.warmup --check >/dev/null 2>&1 || "$VENV/bin/python" -m arsquad.warmup
 export PATH="$VENV/bin:$PATH"
 export MAVLINK20=1

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -45,9 +46,20 @@ def observation_space(task: TaskConfig) -> spaces.Box:
     return spaces.Box(-high, high, dtype=np.float32)
 
 
+@numba.njit(cache=True)
+def _clip_to_float32(obs, low, high, out):
+    flat, lo, hi, dst = obs.reshape(-1), low.reshape(-1), high.reshape(-1), out.reshape(-1)
+    width = lo.size
+    for i in range(flat.size):
+        dst[i] = min(max(np.float32(flat[i]), lo[i % width]), hi[i % width])
+
+
 def to_space(obs: np.ndarray, space: spaces.Box) -> np.ndarray:
-    """float32 observations clipped to the space's bounds."""
-    return np.clip(obs, space.low, space.high).astype(np.float32)
+    """float32 observations (O.SIZE,) or (N, O.SIZE) clipped to the space's bounds."""
+    obs = np.ascontiguousarray(obs, dtype=np.float64)
+    out = np.empty(obs.shape, dtype=np.float32)
+    _clip_to_float32(obs, space.low, space.high, out)
+    return out
 
 
 def action_space() -> spaces.Box:

@@ -16,7 +16,10 @@ import numba
 import numpy as np
 
 from arsquad.sim.layout import C, CONTROL_LEVELS, CTBR, P
+from arsquad.sim import kernel_cache
 from arsquad.sim.vehicle import VehicleParams
+
+kernel_cache.guard()  # before anything is compiled: drop a cache that no longer matches
 
 ACTION_SIZE = 4
 _P_MAX_RATE0 = P.MAX_RATE0

@@ -26,7 +26,10 @@ import numba
 import numpy as np
 
 from arsquad.sim.layout import CONTROL_LEVELS, CTBR, P, S
+from arsquad.sim import kernel_cache
 from arsquad.sim.vehicle import VehicleParams
+
+kernel_cache.guard()  # before anything is compiled: drop a cache that no longer matches
 
 # layout indices as module constants: the compiled kernel reads them as literals
 _P_ADVANCE_RATIO_MODEL = P.ADVANCE_RATIO_MODEL

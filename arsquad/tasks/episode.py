@@ -16,10 +16,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from arsquad.sim import control as ctl
+from arsquad.sim import dynamics
 from arsquad.sim.layout import CONTROL_LEVELS, S
 from arsquad.sim.vehicle import VehicleParams
 from arsquad.tasks import core, kernels
 from arsquad.tasks.config import TaskConfig
+
+
+# a control step of fewer environments stays on one thread (tools/bench_sim.py --crossover
+# measures where two threads start to pay)
+PARALLEL_MIN_ENVS = 512
 
 
 @dataclass(frozen=True)
@@ -135,11 +141,9 @@ def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResul
     obs = np.empty((n, core.O.SIZE))
     reward = np.empty(n)
     flags = np.zeros((n, kernels.F_SIZE))
-    ok = kernels.control_step(
-        state, past, episodes.delay_steps, packed, a, obs, reward, flags, spec.control_id,
-        spec.params.kernel_array, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array,
-    )  # fmt: skip
-    if not ok:
+    rows = (state, past, episodes.delay_steps, packed, a, obs, reward, flags)
+    shared = (spec.control_id, spec.params.kernel_array, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array)
+    if not all(dynamics.run_in_blocks(kernels.control_step, n, PARALLEL_MIN_ENVS, rows, shared)):
         raise ValueError("actions must be finite (got NaN or inf)")
     crashed, out = flags[:, kernels.F_CRASHED] > 0.5, flags[:, kernels.F_OUT] > 0.5
     return StepResult(

@@ -1,0 +1,72 @@
+"""`python -m arsquad.warmup`: compile every numba kernel into numba's on-disk cache, ahead of use.
+
+Run by tools/setup.sh after installing, so that the first `arsquad train` or `arsquad eval` loads
+compiled code instead of compiling it (about 30 s of CPU on a 2-core machine). Every kernel is
+compiled through the very calls the library makes (both control levels, with and without an
+action delay, single thread and split), so the cached signatures are the ones used later.
+`--check` only says whether the cache matches the sources, numba and this CPU
+(arsquad.sim.kernel_cache); a cache that does not match is rebuilt, not loaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def warm() -> None:
+    import numpy as np
+
+    from arsquad.ars import fused
+    from arsquad.envs.spec import observation_space, to_space
+    from arsquad.sim import control as ctl
+    from arsquad.sim import dynamics
+    from arsquad.sim.vehicle import load_vehicle
+    from arsquad.tasks import core, episode
+    from arsquad.tasks.config import load_task
+    from arsquad.tasks.core import O
+    from arsquad.tasks.episode import EpisodeSpec
+
+    vehicle = load_vehicle("x500")
+    for control in ("motors", "ctbr"):
+        for delay_s in ((0.0, 0.0), (0.0, 0.04)):
+            task = load_task("hover", randomize_init=True, runtime_s=0.1, action_delay_s=delay_s)
+            spec = EpisodeSpec(vehicle, task, control)
+            eps, obs = episode.reset(spec, np.random.default_rng(0), 4)
+            r = episode.step(spec, eps, np.tile(spec.hover_action, (4, 1)))
+            core.success(task, r.episodes.state, r.episodes.memory, r.terminated)
+            core.step_reward(task, r.episodes.state, eps.memory, r.terminated)
+            core.termination(task, r.episodes.state)
+            weights = np.zeros((2, 4, O.SIZE))
+            for keep in (False, True):
+                result, seen = fused.rollout_linear(
+                    spec, eps, weights, spec.hover_action, np.zeros(O.SIZE), np.ones(O.SIZE), np.array([0, 1, 0, 1]), keep
+                )
+            fused.state_statistics(seen, result.steps)
+            ctl.action_to_command(np.tile(spec.hover_action, (2, 1)), vehicle, control)
+            dynamics.step(eps.state, ctl.action_to_command(np.tile(spec.hover_action, (4, 1)), vehicle, control), vehicle, control)
+    space = observation_space(load_task("hover"))
+    to_space(obs, space)
+    to_space(obs[0], space)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--check", action="store_true", help="exit 0 if the cache matches, 1 if it would be rebuilt")
+    args = p.parse_args(argv)
+    from arsquad.sim import kernel_cache
+
+    if args.check:
+        current = kernel_cache.is_current()
+        print("numba cache current" if current else "numba cache missing or stale")
+        return 0 if current else 1
+    t0 = time.perf_counter()
+    kernel_cache.guard()
+    warm()
+    print(f"arsquad: numba kernels compiled and cached in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
