@@ -170,6 +170,28 @@ def local_position_ned(t: Truth) -> mavlink.MAVLink_local_position_ned_message:
     return mavlink.MAVLink_local_position_ned_message(_ms(t), _f(x), _f(y), _f(z), _f(vx), _f(vy), _f(vz))
 
 
+def odometry(t: Truth) -> mavlink.MAVLink_odometry_message:
+    """Position, velocity and attitude as PX4 streams them: pose and velocity both in the local
+    NED frame (frame_id = child_frame_id = LOCAL_NED), rates FRD; the truth has no covariance
+    (NaN first elements: unknown), full quality."""
+    x, y, z = t.p_ned_m
+    vx, vy, vz = t.v_ned_m_s
+    wx, wy, wz = t.rates_frd_rad_s
+    unknown = [math.nan] + [0.0] * 20
+    return mavlink.MAVLink_odometry_message(
+        t.time_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, _f(x), _f(y), _f(z),
+        [_f(c) for c in t.q_ned_frd], _f(vx), _f(vy), _f(vz), _f(wx), _f(wy), _f(wz), unknown, unknown,
+        0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+    )  # fmt: skip
+
+
+def gps_global_origin(origin: geo.Origin, time_us: int) -> mavlink.MAVLink_gps_global_origin_message:
+    """The origin of the local NED frame (degE7, mm AMSL)."""
+    return mavlink.MAVLink_gps_global_origin_message(
+        int(round(origin.lat_deg * 1e7)), int(round(origin.lon_deg * 1e7)), int(round(origin.alt_amsl_m * 1000.0)), int(time_us)
+    )
+
+
 def heading_cdeg(t: Truth) -> int:
     return int(round(math.degrees(t.euler_frd_rad[2]) * 100.0)) % 36000
 

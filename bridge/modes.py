@@ -95,12 +95,14 @@ def base_mode_flags(mode: Mode, armed: bool) -> int:
         f |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     if mode in (Mode.MANUAL, Mode.STABILIZED, Mode.ACRO, Mode.ALTCTL, Mode.POSCTL):
         f |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-    if mode is not Mode.ACRO:
+    if mode is not Mode.ACRO and (mode is not Mode.OFFBOARD or armed):
         f |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if mode is Mode.POSCTL or mode.is_auto or mode is Mode.OFFBOARD:
+    if mode is Mode.POSCTL or mode.is_auto:
         f |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-    if mode.is_auto or mode is Mode.OFFBOARD:
+    if mode.is_auto:
         f |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    # OFFBOARD: neither AUTO nor GUIDED, STABILIZE only when armed (real PX4 1.16's heartbeats:
+    # base_mode 1 disarmed, 145 armed)
     return f
 
 

@@ -48,6 +48,7 @@ class LandDetector:
                 self.landed = False
                 self.has_taken_off = True
                 self.landed_timer_s = 0.0
+                v.statustext(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
             else:
                 self.landed_timer_s += dt
             return

@@ -42,6 +42,7 @@ DEFAULT_RATES_HZ = {
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
     mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 10.0,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY: 30.0,
 }
 
 # the sensors and controllers SYS_STATUS reports present, enabled and (unless crashed) healthy;
@@ -136,7 +137,9 @@ class Telemetry:
             m.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
             m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda: messages.extended_sys_state(v.landed_state()),
             m.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: lambda: messages.actuator_output_status(truth()),
+            m.MAVLINK_MSG_ID_ODOMETRY: lambda: messages.odometry(truth()),
             m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: lambda: messages.autopilot_version(v.sysid),
+            m.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: lambda: messages.gps_global_origin(v.origin, v.t_us),
         }  # fmt: skip
 
     def home_position(self):

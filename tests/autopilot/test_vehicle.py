@@ -302,6 +302,16 @@ def test_offboard_needs_a_running_stream():
     assert command(veh, SET_MODE, *set_mode_params(Mode.OFFBOARD))[0] == ACCEPTED
 
 
+def test_disarmed_offboard_is_taken_without_a_stream_and_never_fails_safe():
+    """Real PX4 1.16: disarmed, DO_SET_MODE OFFBOARD without setpoints is ACCEPTED and shown in
+    the heartbeat; no offboard-loss failsafe while disarmed; arming needs the stream."""
+    veh = make_vehicle()
+    assert command(veh, SET_MODE, *set_mode_params(Mode.OFFBOARD))[0] == ACCEPTED and veh.mode is Mode.OFFBOARD
+    run_sim(veh, 3.0)
+    assert veh.mode is Mode.OFFBOARD and veh.telemetry.build(mavlink.MAVLINK_MSG_ID_HEARTBEAT).base_mode == 1
+    assert command(veh, ARM, 1)[0] == TEMP_REJECTED
+
+
 def test_arming_in_offboard_needs_the_stream():
     veh = make_vehicle()
     send(veh, rates_sp(0.0))
@@ -595,3 +605,64 @@ def test_home_is_where_it_arms():
     lat, lon, _ = geo.to_global(veh.origin, 4.0, 3.0, 0.0)
     assert result == ACCEPTED and (home.x, home.y, home.z) == (4.0, 3.0, 0.0)
     assert (home.latitude, home.longitude) == (round(lat * 1e7), round(lon * 1e7))
+
+
+def test_a_whole_flight_says_what_real_px4_says_and_ends_in_hold():
+    """Arm, NAV_TAKEOFF, AUTO.LAND, auto-disarm, as real PX4 1.16 SIH answered them (tests/autopilot/
+    test_mavsdk_px4_parity.py): its STATUSTEXTs, PREARM_CHECK health while armed and landing, and
+    Hold (AUTO.LOITER) again once disarmed: the last mode it was switched to that allows arming."""
+    veh = make_vehicle()
+    texts = []
+
+    def fly(seconds, until=None):
+        for _ in range(int(round(seconds / veh.physics_dt_s))):
+            veh.tick()
+            texts.extend(m.text for m, _ in veh.outbox if m.get_type() == "STATUSTEXT")
+            veh.outbox.clear()
+            if until is not None and until(veh):
+                return True
+        return until is None
+
+    def prearm_healthy():
+        status = veh.telemetry.build(mavlink.MAVLINK_MSG_ID_SYS_STATUS)
+        return bool(status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+
+    assert command(veh, ARM, 1)[0] == ACCEPTED and prearm_healthy()
+    result, replies = command(veh, TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)
+    assert result == ACCEPTED and [m.text for m in replies] == ["Using default takeoff altitude: 2.5 m"]
+    assert fly(20.0, lambda v: v.mode is Mode.AUTO_LOITER)
+    result, replies = command(veh, LAND, 0, 0, 0, NAN, NAN, NAN, NAN)
+    assert result == ACCEPTED and [m.text for m in replies] == ["Landing at current position"]
+    assert prearm_healthy()  # armed, in AUTO.LAND (which cannot be armed): still "armable" health
+    assert fly(40.0, lambda v: not v.armed)
+    fly(0.1)
+    assert veh.mode is Mode.AUTO_LOITER and veh.landed
+    assert [t for t in texts if t in ("Takeoff detected", "Landing detected", "Disarmed by landing")] == [
+        "Takeoff detected", "Landing detected", "Disarmed by landing"]
+
+
+def test_disarm_returns_to_the_last_armable_mode_not_a_failsafes():
+    veh = make_vehicle()
+    assert command(veh, SET_MODE, *set_mode_params(Mode.POSCTL))[0] == ACCEPTED
+    assert command(veh, ARM, 1)[0] == ACCEPTED
+    assert command(veh, SET_MODE, *set_mode_params(Mode.AUTO_LAND))[0] == ACCEPTED
+    veh.commander.set_mode(Mode.AUTO_RTL, failsafe=True)  # a failsafe's switch is no intention
+    assert command(veh, ARM, 0, 21196)[0] == ACCEPTED  # forced disarm
+    assert veh.mode is Mode.POSCTL
+
+
+def test_odometry_and_gps_global_origin_as_px4_sends_them():
+    veh = make_vehicle()
+    command(veh, ARM, 1), command(veh, TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)
+    run_sim(veh, 2.0)
+    t = veh.truth()
+    odo = veh.telemetry.build(mavlink.MAVLINK_MSG_ID_ODOMETRY)
+    assert (odo.frame_id, odo.child_frame_id) == (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED)
+    assert odo.time_usec == veh.t_us and math.isnan(odo.pose_covariance[0]) and odo.quality == 100
+    assert (odo.x, odo.y, odo.z) == pytest.approx(tuple(t.p_ned_m), abs=1e-5)
+    assert (odo.vx, odo.vy, odo.vz) == pytest.approx(tuple(t.v_ned_m_s), abs=1e-5)
+    assert list(odo.q) == pytest.approx(list(t.q_ned_frd), abs=1e-6)
+    assert veh.telemetry.streams[mavlink.MAVLINK_MSG_ID_ODOMETRY].interval_us == 33333  # 30 Hz, PX4's
+    result, (origin,) = command(veh, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+    assert result == ACCEPTED and origin.get_type() == "GPS_GLOBAL_ORIGIN"
+    assert (origin.latitude, origin.longitude, origin.altitude) == (473977420, 85455940, 488000)

@@ -54,6 +54,9 @@ def test_set_mode_params_refused():
 
 
 def test_base_mode_flags():
+    # as real PX4 1.16's heartbeats show them: AUTO modes 157 armed, 29 disarmed; OFFBOARD 145, 1
+    assert base_mode_flags(Mode.AUTO_LOITER, armed=True) == 157 and base_mode_flags(Mode.AUTO_LOITER, armed=False) == 29
+    assert base_mode_flags(Mode.OFFBOARD, armed=True) == 145 and base_mode_flags(Mode.OFFBOARD, armed=False) == 1
     f = base_mode_flags(Mode.AUTO_LOITER, armed=True)
     assert f & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and f & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert not base_mode_flags(Mode.AUTO_LOITER, armed=False) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED

@@ -29,6 +29,8 @@ class Land:
     def enter(self) -> None:
         self.nav.target_ned_m = self.nav.v.here_ned_m()
         self.xy_pending = False
+        if not self.nav.v.landed:
+            self.nav.v.statustext(mavlink.MAV_SEVERITY_INFO, "Landing at current position")
 
     def command(self, lat_deg: float, lon_deg: float) -> int:
         """NAV_LAND (checked by the command receiver): AUTO.LAND, at lat/lon when both are given

@@ -42,6 +42,7 @@ class Takeoff:
         here = v.here_ned_m()
         if math.isnan(alt_amsl_m):
             down = v.home_ned_m[2] - v.params["MIS_TAKEOFF_ALT"]
+            v.statustext(mavlink.MAV_SEVERITY_INFO, f"Using default takeoff altitude: {v.params['MIS_TAKEOFF_ALT']:.1f} m")
         else:
             down = v.origin.alt_amsl_m - alt_amsl_m
         result = v.commander.set_mode(Mode.AUTO_TAKEOFF)
@@ -56,8 +57,7 @@ class Takeoff:
         target = nav.target_ned_m
         here = v.here_ned_m()
         if abs(here[2] - target[2]) < TAKEOFF_DONE_M and abs(v.state[S.VEL][2]) < 0.3:
-            v.statustext(mavlink.MAV_SEVERITY_INFO, "Takeoff complete")
-            v.commander.set_mode(Mode.AUTO_LOITER)
+            v.commander.set_mode(Mode.AUTO_LOITER)  # silently, as PX4
             nav.hold_ned_m = target.copy()
             return nav.hold(target)
         return nav.hold(target, z_speed_up_max_m_s=v.params["MPC_TKO_SPEED"])
