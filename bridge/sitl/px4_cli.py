@@ -1,7 +1,8 @@
 """`arsquad sitl px4`: arsquad's physics as PX4's simulator (simulator_mavlink, lockstep).
 
     arsquad sitl px4 [--vehicle x500] [--px4 PATH] [--speed N] [--instance N] [--duration S]
-                     [--seed 0] [--noise 1] [--param NAME=VALUE ...] [--home-lat .. --home-lon .. --home-alt ..]
+                     [--seed 0] [--noise 1] [--param NAME=VALUE ...] [--px4-logs DIR]
+                     [--home-lat .. --home-lon .. --home-alt ..]
 
 Listens on TCP 127.0.0.1:4560+N for PX4 (PX4 connects); with --px4 it also starts PX4 itself
 (in a temporary folder, airframe generated from the vehicle, API link UDP 14540+N) and stops it
@@ -32,6 +33,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, default=1.0, help="scale of the stated sensor noise; 0 = noiseless (default 1)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="with --px4: a PX4 parameter set at boot (PX4_PARAM_NAME), repeatable")  # fmt: skip
+    p.add_argument("--px4-logs", metavar="DIR",
+                   help="with --px4: keep PX4's logs (.ulg, from boot until disarm) and console in DIR; "
+                        "without it PX4's logger is off")  # fmt: skip
     p.add_argument("--home-lat", type=float, default=47.397742, help="latitude of home (deg; PX4's default SITL home)")
     p.add_argument("--home-lon", type=float, default=8.545594, help="longitude of home (deg)")
     p.add_argument("--home-alt", type=float, default=488.0, help="altitude of home above mean sea level (m)")
@@ -87,12 +91,13 @@ def cmd_px4(args: argparse.Namespace) -> int:
             speed=args.speed, lockstep_timeout_s=args.lockstep_timeout,
         )  # fmt: skip
         params = _parse_params(args.param)
-        if params and not args.px4:
-            raise UserError("--param needs --px4 (it sets parameters of the PX4 this verb starts)")
+        if (params or args.px4_logs) and not args.px4:
+            raise UserError("--param and --px4-logs need --px4 (they concern the PX4 this verb starts)")
         px4 = None
         if args.px4:
             factor = args.speed if args.speed > 0 else 10.0  # lockstep at full speed runs about 10x
-            px4 = Px4Process(args.px4, vehicle, args.instance, params, speed_factor=max(factor, 1.0), source=args.vehicle)
+            px4 = Px4Process(args.px4, vehicle, args.instance, params, speed_factor=max(factor, 1.0), source=args.vehicle,
+                             keep_logs=args.px4_logs)  # fmt: skip
     except ValueError as exc:
         raise UserError(str(exc)) from None
     try:

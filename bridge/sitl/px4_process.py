@@ -6,6 +6,11 @@ links PX4's start-up scripts call, a copy of its etc/ (the ROMFS, < 1 MB) with t
 airframe added to etc/init.d-posix/airframes, and a scratch working folder where PX4 writes
 parameters, dataman and logs. `stop()` sends SIGTERM to PX4's pid, then SIGKILL after a grace
 period, removes PX4's lock and socket of its instance, and the folder.
+
+PX4's logger is off (SDLOG_MODE -1) unless `keep_logs` names a folder: its .ulg logs would go
+with the temporary folder, and it costs PX4 about a fifth of its time per lockstep step. With
+`keep_logs`, PX4 logs as its rcS sets it (from boot until disarm) and `stop()` copies log/ and
+px4.log (PX4's console) there.
 """
 
 from __future__ import annotations
@@ -65,6 +70,7 @@ class Px4Process:
         extra_params: dict[str, float | int] | None = None,
         speed_factor: float | None = None,
         source: str = "",
+        keep_logs: str | Path | None = None,
     ) -> None:
         if not 0 <= instance <= 255:
             raise ValueError(f"PX4 instance must be in 0..255, got {instance}")
@@ -74,6 +80,9 @@ class Px4Process:
         self.extra_params = dict(extra_params or {})
         self.speed_factor = speed_factor
         self.source = source
+        self.keep_logs = Path(keep_logs) if keep_logs is not None else None
+        if self.keep_logs is None:
+            self.extra_params.setdefault("SDLOG_MODE", -1)
         self.root: Path | None = None
         self.proc: subprocess.Popen | None = None
         self.airframe_path: Path | None = None
@@ -160,6 +169,12 @@ class Px4Process:
                 leftover.unlink(missing_ok=True)
             self.proc = None
         if self.root is not None:
+            if self.keep_logs is not None:
+                self.keep_logs.mkdir(parents=True, exist_ok=True)
+                if (self.root / "work" / "log").is_dir():
+                    shutil.copytree(self.root / "work" / "log", self.keep_logs / "log", dirs_exist_ok=True)
+                if self.log_path.is_file():
+                    shutil.copy(self.log_path, self.keep_logs / "px4.log")
             shutil.rmtree(self.root, ignore_errors=True)
             self.root = None
         return code

@@ -53,6 +53,7 @@ def test_the_runtime_folder_holds_links_a_writable_etc_and_the_airframe(px4_tree
         assert "14549" not in rc and "udp_offboard_port_remote=$((14540+px4_instance))" in rc
         env = px4.environment()
         assert env["PX4_SYS_AUTOSTART"] == "22101" and env["PX4_PARAM_MIS_TAKEOFF_ALT"] == "5"
+        assert env["PX4_PARAM_SDLOG_MODE"] == "-1"  # no logs: they would go with the folder
         assert env["PX4_SIM_SPEED_FACTOR"] == "4" and "PX4_SIMULATOR" not in env
         assert px4.api_port == 14552
     finally:
@@ -60,13 +61,18 @@ def test_the_runtime_folder_holds_links_a_writable_etc_and_the_airframe(px4_tree
     assert not root.exists()
 
 
-def test_start_and_stop_by_pid(px4_tree):
-    px4 = Px4Process(px4_tree, load_vehicle("x500"), instance=250)
+def test_start_and_stop_by_pid_keeping_the_logs(px4_tree, tmp_path):
+    px4 = Px4Process(px4_tree, load_vehicle("x500"), instance=250, keep_logs=tmp_path / "kept")
+    assert "PX4_PARAM_SDLOG_MODE" not in px4.environment()  # logging as PX4's rcS sets it
     px4.start()
     pid = px4.pid
     assert px4.alive() and (px4.root / "work").is_dir()
+    (px4.root / "work" / "log" / "2026-01-01").mkdir(parents=True)
+    (px4.root / "work" / "log" / "2026-01-01" / "00_00_01.ulg").write_bytes(b"ULog")
     assert px4.stop() == -15  # SIGTERM
     assert not os.path.exists(f"/proc/{pid}") and px4.root is None
+    assert (tmp_path / "kept" / "log" / "2026-01-01" / "00_00_01.ulg").read_bytes() == b"ULog"
+    assert (tmp_path / "kept" / "px4.log").is_file()
 
 
 def test_a_binary_without_its_etc_is_refused(tmp_path):

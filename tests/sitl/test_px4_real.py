@@ -93,7 +93,7 @@ def test_the_verb_reports_when_px4_cannot_start(tmp_path):
 
 
 def test_bad_arguments_are_one_line_errors():
-    for args, message in ((["--vehicle", "nope"], "nope"), (["--param", "X=1"], "--param needs --px4"),
+    for args, message in ((["--vehicle", "nope"], "nope"), (["--param", "X=1"], "need --px4"),
                           (["--px4", "/nonexistent/px4"], "not an executable file")):  # fmt: skip
         out = subprocess.run([sys.executable, "-m", "arsquad.cli", "sitl", "px4", *args], capture_output=True, text=True, timeout=60)
         assert out.returncode == 2 and message in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
