@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from arsquad.ars import fused
-from arsquad.ars.policy import Policy, act
+from arsquad.ars.policy import Policy
 from arsquad.sim.vehicle import load_vehicle
-from arsquad.tasks import episode, rollout
+from arsquad.tasks import episode
 from arsquad.tasks.config import load_task
 from arsquad.tasks.episode import EpisodeSpec
 from arsquad.tasks.rollout import RolloutResult
@@ -54,13 +54,13 @@ class Evaluation:
 
 def evaluate(spec: EpisodeSpec, policy: Policy, episodes: int, seed: int, record: int = 0) -> Evaluation:
     """Run `episodes` episodes from starts drawn with `seed` (randomised if the task says so) in
-    one fused call; record the first `record` episodes and the best one with the tracer (replayed
-    step by step, which gives the same trajectories bit for bit)."""
-    eps, obs = episode.reset(spec, np.random.default_rng(seed), episodes)
-    result, _ = fused.rollout_linear(spec, eps, policy.weights, policy.action_offset, policy.obs_mean, policy.inv_std)
+    one fused call; record the first `record` episodes and the best one with the tracer."""
+    eps, _ = episode.reset(spec, np.random.default_rng(seed), episodes)
+    lin = (policy.weights, policy.action_offset, policy.obs_mean, policy.inv_std)
+    result, _ = fused.rollout_linear(spec, eps, *lin, record=range(min(record, episodes)))
     best = int(np.argmax(result.returns))
-    if record:
-        shown = sorted(set(range(min(record, episodes))) | {best})
-        replay = rollout.rollout(spec, lambda o, idx: act(policy, o), eps.take(shown), obs[shown], record=range(len(shown)))
-        result.traces.update({i: replay.traces[j] for j, i in enumerate(shown)})
+    if record and best not in result.traces:
+        # replay the best episode to record it: the rollout is deterministic given its start
+        replay, _ = fused.rollout_linear(spec, eps.take([best]), *lin, record=(0,))
+        result.traces[best] = replay.traces[0]
     return Evaluation(result, best)

@@ -22,10 +22,12 @@ import numpy as np
 from arsquad.ars.normalizer import StatAccumulator
 from arsquad.sim import dynamics
 from arsquad.sim.control import command_from_action_row
+from arsquad.sim.layout import S
 from arsquad.tasks import kernels
 from arsquad.tasks.core import O
 from arsquad.tasks.episode import EpisodeSpec, Episodes
 from arsquad.tasks.rollout import RolloutResult
+from arsquad.tasks.trace import trace_from_arrays
 
 _F_CRASHED, _F_OUT, _F_TRUNCATED, _F_SUCCESS, _F_SIZE = (
     kernels.F_CRASHED, kernels.F_OUT, kernels.F_TRUNCATED, kernels.F_SUCCESS, kernels.F_SIZE,
@@ -33,16 +35,20 @@ _F_CRASHED, _F_OUT, _F_TRUNCATED, _F_SUCCESS, _F_SIZE = (
 _M_STEP, _M_SQ_SUM, _M_SQ_COUNT = kernels.M.STEP, kernels.M.SQ_ERROR_SUM, kernels.M.SQ_ERROR_COUNT
 _T_MAX_STEPS = kernels.T.MAX_STEPS
 _OBS = O.SIZE
-# a fused rollout of fewer episodes stays on one thread: measured on 2 cores (tools/bench_train.py
-# --threads-crossover), 2 threads pay from about this many x500 episodes of 250 control steps
-PARALLEL_MIN_EPISODES = 32
+# a fused rollout of fewer episodes stays on one thread. An x500 episode of 250 control steps
+# costs about 0.15 ms, handing a block to a thread about 0.05 ms, so two threads should pay from a
+# handful of episodes; tools/bench_train.py --crossover measures it (on the busy 2-core machine
+# it was measured on, the second core was rarely free below 256 episodes)
+PARALLEL_MIN_EPISODES = 16
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
-def _rollout_block(state, past, delay, mem, policy_of, record, returns, steps, flags, rms, final_err,
-                   weights, offset, mean, inv_std, level, p, dt, k, ta):  # fmt: skip
+def _rollout_block(state, past, delay, mem, policy_of, trace_slot, record, returns, steps, flags, rms, final_err,
+                   weights, offset, mean, inv_std, level, p, dt, k, ta, tr_state, tr_action, tr_reward):  # fmt: skip
     """Run every row's episode to its end, in place. Row arrays first (split across threads),
-    then what all rows share. Returns -1, or the first row whose action was not finite."""
+    then what all rows share. An episode with trace_slot[e] = j >= 0 writes its states (from the
+    start), actions and rewards into tr_*[j]. Returns -1, or the first row whose action was not
+    finite."""
     w = dynamics.new_work()
     queue = kernels.new_queue(past)
     obs = np.empty((1, _OBS))
@@ -55,6 +61,10 @@ def _rollout_block(state, past, delay, mem, policy_of, record, returns, steps, f
     n_obs = weights.shape[2]
     for e in range(state.shape[0]):
         pol = policy_of[e]
+        slot = trace_slot[e]
+        if slot >= 0:
+            for c in range(state.shape[1]):
+                tr_state[slot, 0, c] = state[e, c]
         kernels.observe_row(ta, state, e, obs, 0)
         total = 0.0
         for t in range(max_steps):
@@ -73,7 +83,14 @@ def _rollout_block(state, past, delay, mem, policy_of, record, returns, steps, f
             if not command_from_action_row(a, 0, level, p, queue, 0):
                 return e
             kernels.fly_row(state, e, queue, past, delay[e], level, p, dt, k, decay_up, decay_down, w)
-            total += kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
+            reward = kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
+            total += reward
+            if slot >= 0:
+                for c in range(state.shape[1]):
+                    tr_state[slot, t + 1, c] = state[e, c]
+                for i in range(4):
+                    tr_action[slot, t, i] = a[0, i]
+                tr_reward[slot, t] = reward
             if fl[_F_CRASHED] > 0.5 or fl[_F_OUT] > 0.5 or fl[_F_TRUNCATED] > 0.5:
                 break
         returns[e] = total
@@ -124,10 +141,12 @@ def rollout_linear(
     inv_std: np.ndarray,
     policy_of: np.ndarray | None = None,
     keep_observations: bool = False,
+    record: tuple[int, ...] | list[int] = (),
 ) -> tuple[RolloutResult, np.ndarray]:
     """Run every episode to termination or truncation under linear policies: weights (4, n)
     shared by all, or (P, 4, n) with policy_of (N,) naming each episode's policy. Returns the
-    outcome (no traces) and, with keep_observations, the observations each policy acted on
+    outcome, with traces of the episodes in `record` (the tracer's, as tasks.rollout records
+    them), and, with keep_observations, the observations each policy acted on
     (N, max_steps, O.SIZE; rows past an episode's end are unused), else an empty array."""
     n = episodes.n
     w = np.ascontiguousarray(weights, dtype=np.float64)
@@ -140,7 +159,7 @@ def rollout_linear(
     state = episodes.state.copy()
     past = episodes.past_commands.copy()
     mem = episodes.memory.packed.copy()
-    record = np.empty((n, spec.task.max_steps if keep_observations else 0, _OBS))
+    seen = np.empty((n, spec.task.max_steps if keep_observations else 0, _OBS))
     returns, steps = np.empty(n), np.empty(n, dtype=np.int64)
     flags, rms, final_err = np.empty((n, _F_SIZE)), np.empty(n), np.empty(n)
     f64 = np.float64
@@ -149,16 +168,29 @@ def rollout_linear(
         np.ascontiguousarray(inv_std, dtype=f64), spec.control_id, spec.params.kernel_array,
         spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array,
     )  # fmt: skip
-    rows = (state, past, episodes.delay_steps, mem, policy_of, record, returns, steps, flags, rms, final_err)
+    record_idx = [int(i) for i in record]
+    trace_slot = np.full(n, -1, dtype=np.int64)
+    trace_slot[record_idx] = np.arange(len(record_idx))
+    horizon = spec.task.max_steps
+    tr_state = np.full((len(record_idx), horizon + 1, S.SIZE), np.nan)
+    tr_action = np.full((len(record_idx), horizon + 1, 4), np.nan)  # row t + 1: the action after row t
+    tr_reward = np.full((len(record_idx), horizon + 1), np.nan)
+    shared += (tr_state, tr_action[:, 1:], tr_reward[:, 1:])
+    rows = (state, past, episodes.delay_steps, mem, policy_of, trace_slot, seen, returns, steps, flags, rms, final_err)
     with np.errstate(invalid="ignore", divide="ignore"):
         bad = dynamics.run_in_blocks(_rollout_block, n, PARALLEL_MIN_EPISODES, rows, shared)
     if any(b >= 0 for b in bad):
         raise ValueError("actions must be finite (got NaN or inf)")
+    dt_s = spec.task.control_dt_s
+    traces = {}
+    for j, i in enumerate(record_idx):
+        rows_i = steps[i] + 1
+        traces[i] = trace_from_arrays(np.arange(rows_i) * dt_s, tr_state[j, :rows_i], tr_action[j, :rows_i], tr_reward[j, :rows_i])
     result = RolloutResult(
         returns, steps, flags[:, _F_SUCCESS] > 0.5, flags[:, _F_CRASHED] > 0.5, flags[:, _F_OUT] > 0.5,
-        rms, final_err, {},
+        rms, final_err, traces,
     )  # fmt: skip
-    return result, record
+    return result, seen
 
 
 def state_statistics(record: np.ndarray, steps: np.ndarray) -> StatAccumulator:

@@ -314,6 +314,7 @@ def _simulate(state, command, level, p, dt, n_steps):
 
 
 _POOL: ThreadPoolExecutor | None = None
+_CPU_COUNT = os.cpu_count() or 1
 
 
 def thread_count() -> int:
@@ -322,7 +323,7 @@ def thread_count() -> int:
     env = os.environ.get("NUMBA_NUM_THREADS", "").strip()
     if env.isdigit() and int(env) >= 1:
         return int(env)
-    return min(os.cpu_count() or 1, 8)
+    return min(_CPU_COUNT, 8)
 
 
 def run_in_blocks(kernel, n: int, min_rows: int, row_arrays: tuple, shared: tuple) -> list:

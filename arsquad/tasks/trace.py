@@ -36,6 +36,14 @@ class Trace:
 
 
 
+def trace_from_arrays(time_s: np.ndarray, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray) -> Trace:
+    """A trace from per-row arrays: states (T, S.SIZE), actions (T, 4), rewards (T,), row 0 the
+    start (action and reward NaN), as TraceRecorder builds it row by row."""
+    s = np.asarray(states, dtype=float)
+    return Trace(np.asarray(time_s, dtype=float), s[:, S.POS], s[:, S.VEL], s[:, S.QUAT], s[:, S.RATES],
+                 s[:, S.ROTORS], np.asarray(actions, dtype=float), np.asarray(rewards, dtype=float))  # fmt: skip
+
+
 class TraceRecorder:
     """Collects rows of one environment of a batch; `trace()` gives the arrays."""
 

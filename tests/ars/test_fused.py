@@ -122,3 +122,19 @@ def test_non_finite_actions_are_a_value_error():
     weights[1, 0, 0] = np.nan
     with pytest.raises(ValueError, match="finite"):
         fused.rollout_linear(spec, eps, weights, offset, mean, inv_std, policy_of)
+
+
+def test_fused_traces_equal_the_step_by_step_tracer():
+    from arsquad.tasks import rollout
+
+    spec, eps, weights, policy_of, offset, mean, inv_std = _case("hover", "x500", "ctbr", (0.0, 0.03))
+    record = (0, 5, 11)
+    got, _ = fused.rollout_linear(spec, eps, weights, offset, mean, inv_std, policy_of, record=record)
+    obs = core.observation(spec.task, eps.state)
+    want = rollout.rollout(
+        spec, lambda o, idx: linear_actions(weights[policy_of[idx]], offset, mean, inv_std, o), eps, obs, record=record
+    )
+    assert set(got.traces) == set(record)
+    for i in record:
+        for name, value in want.traces[i].__dict__.items():
+            np.testing.assert_array_equal(getattr(got.traces[i], name), value, err_msg=f"episode {i}: {name}")
