@@ -3,8 +3,9 @@ shell PX4's simulator_mavlink connects to (`Px4SimServer`).
 
 One step of 4 ms (PX4's 250 Hz IMU):
   1. the simulator sends the sensors of the state at time t: HIL_SENSOR id 0 (its time_usec sets
-     PX4's clock), every 5th step with fresh mag and baro (50 Hz), every 25th a HIL_GPS (10 Hz),
-     and HIL_STATE_QUATERNION at the interval PX4 asked for with SET_MESSAGE_INTERVAL;
+     PX4's clock), every 5th step with fresh mag and baro (50 Hz); then, built while PX4 works,
+     every 25th step a HIL_GPS (10 Hz) and HIL_STATE_QUATERNION at the interval PX4 asked for
+     with SET_MESSAGE_INTERVAL;
   2. PX4 runs its modules for time t and answers one HIL_ACTUATOR_CONTROLS stamped t (lockstep:
      its clock does not move until the next HIL_SENSOR); the simulator waits for it, up to a
      timeout (counted), except before PX4's first answer, while it boots, when steps go at
@@ -56,7 +57,8 @@ class Px4SimConfig:
 class Px4Sim:
     """The simulated vehicle PX4 flies: state, sim time, sensor RNG and the lockstep bookkeeping.
 
-    Pure of I/O: `outgoing()` gives the messages of the current step, `receive(msg)` takes what
+    Pure of I/O: `sensor_message()` and then `extra_messages()` give the messages of the current
+    step (`outgoing()` both), `receive(msg)` takes what
     PX4 sent (and returns replies), `advance()` integrates one step with the latest motors."""
 
     def __init__(self, params: VehicleParams, motor_map: MotorMap, config: Px4SimConfig | None = None) -> None:
@@ -75,14 +77,22 @@ class Px4Sim:
         self.controls_received = 0
         self.hil_state_interval_us: float | None = None  # set by PX4's SET_MESSAGE_INTERVAL
         self._next_hil_state_us = 0
+        self._truth = None
 
     # -- the current step
     def truth(self):
         return truth_ned_frd(self.t_us, self.state[0], self.accel_enu_m_s2, self.params.gravity_m_s2, self.params.max_rotor_speed_rad_s)
 
-    def outgoing(self) -> list:
-        """The messages PX4 gets for the current time, HIL_SENSOR last (it is what releases PX4)."""
-        t = self.truth()
+    def sensor_message(self):
+        """The HIL_SENSOR of the current time: it sets PX4's clock and starts its step."""
+        self._truth = t = self.truth()
+        fresh = self.steps % MAG_BARO_EVERY == 0
+        return pm.hil_sensor(imu_baro(t, self.config.origin, self.config.noise, self.rng), mag=fresh, baro=fresh)
+
+    def extra_messages(self) -> list:
+        """HIL_GPS and HIL_STATE_QUATERNION of the current time, when due; built after the
+        HIL_SENSOR has gone, while PX4 works (PX4 stamps them with its clock, already at t)."""
+        t = self._truth if self._truth is not None and self._truth.time_us == self.t_us else self.truth()
         out = []
         if self.steps % GPS_EVERY == 0:
             fix = gps_fix(t, self.config.origin, self.config.noise, self.rng)
@@ -90,9 +100,11 @@ class Px4Sim:
         if self.hil_state_interval_us is not None and self.t_us >= self._next_hil_state_us:
             out.append(pm.hil_state_quaternion(t, self.config.origin))
             self._next_hil_state_us = self.t_us + self.hil_state_interval_us
-        fresh = self.steps % MAG_BARO_EVERY == 0
-        out.append(pm.hil_sensor(imu_baro(t, self.config.origin, self.config.noise, self.rng), mag=fresh, baro=fresh))
         return out
+
+    def outgoing(self) -> list:
+        """Every message of the current step, in the order they are sent."""
+        return [self.sensor_message(), *self.extra_messages()]
 
     def receive(self, msg) -> list:
         """Take one message from PX4; returns the replies to send."""
@@ -265,10 +277,13 @@ class Px4SimServer:
                     ahead = pace_wall0 + (sim.sim_time_s - pace_t0_s) / speed - time.monotonic()
                     if ahead > 0:
                         time.sleep(ahead)
-                msgs = sim.outgoing()
+                sensor = sim.sensor_message()
                 waited = time.monotonic()  # sendall may already hand the CPU to PX4
                 try:
-                    self._send(msgs)
+                    self._send([sensor])
+                    extras = sim.extra_messages()
+                    if extras:
+                        self._send(extras)
                 except OSError:
                     stats.ended_by = "PX4 disconnected"
                     break
