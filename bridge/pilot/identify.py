@@ -22,7 +22,26 @@ def is_arsquad_autopilot(version) -> bool:
 
 def supported_controls(version) -> tuple[str, ...]:
     """Control levels an autopilot takes: ctbr (SET_ATTITUDE_TARGET) everywhere; motors
-    (SET_ACTUATOR_CONTROL_TARGET) only on arsquad's vehicle (PX4 v1.14 dropped it)."""
+    (SET_ACTUATOR_CONTROL_TARGET) only on arsquad's vehicle (PX4 v1.14 dropped it; ArduCopter
+    takes no per-motor setpoints from MAVLink)."""
     if version is not None and is_arsquad_autopilot(version):
         return ("ctbr", "motors")
     return ("ctbr",)
+
+
+def autopilot_name(heartbeat, version) -> str:
+    """Who flies: "arsquad sim" (by its AUTOPILOT_VERSION), "PX4" (HEARTBEAT autopilot 12),
+    "ArduCopter" (autopilot 3, a quadrotor), else "autopilot N"."""
+    if version is not None and is_arsquad_autopilot(version):
+        return "arsquad sim"
+    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return "PX4"
+    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return "ArduCopter"
+    return f"autopilot {heartbeat.autopilot}"
+
+
+WHY_NO_MOTORS = {
+    "PX4": "PX4 v1.14+ has no SET_ACTUATOR_CONTROL_TARGET",
+    "ArduCopter": "ArduCopter takes no per-motor setpoints over MAVLink; fly a ctbr policy",
+}

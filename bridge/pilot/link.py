@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import re
+import struct
 import time
 from typing import Callable
 
@@ -58,6 +59,7 @@ class AutopilotLink:
         self.conn = None
         self.target = (1, 1)
         self.decode_mode: Callable[[int], object | None] = lambda custom_mode: None  # the sequence's
+        self.param_bytewise = True  # integer parameters bytewise in the float (PX4); the sequence's
         self.mode = None  # the decoded flight mode of the latest heartbeat (None: unknown)
         self.armed = False
         self.landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
@@ -70,7 +72,7 @@ class AutopilotLink:
     def open(self) -> None:
         url = pymavlink_url(self.connect)
         self.conn = mavutil.mavlink_connection(url, source_system=PILOT_SYSID, source_component=PILOT_COMPID,
-                                               dialect="common", autoreconnect=True)  # fmt: skip
+                                               dialect="ardupilotmega", autoreconnect=True)  # fmt: skip
         self.conn.mav.srcSystem, self.conn.mav.srcComponent = PILOT_SYSID, PILOT_COMPID
 
     def close(self) -> None:
@@ -178,12 +180,14 @@ class AutopilotLink:
                                 and pv.param_id == name and pv, timeout_s, f"parameter {name}")  # fmt: skip
         except PilotError:
             return None
-        return param_value(msg)
+        return param_value(msg, self.param_bytewise)
 
-    def set_param(self, name: str, value: float) -> None:
-        """PARAM_SET of a REAL32 parameter (not waiting for the echo)."""
-        self.conn.mav.param_set_send(self.target[0], self.target[1], name.encode(), float(value),
-                                     mavlink.MAV_PARAM_TYPE_REAL32)  # fmt: skip
+    def set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> None:
+        """PARAM_SET (not waiting for the echo); an integer type is encoded as read_param reads."""
+        encoded = float(value)
+        if param_type != mavlink.MAV_PARAM_TYPE_REAL32 and self.param_bytewise:
+            encoded = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        self.conn.mav.param_set_send(self.target[0], self.target[1], name.encode(), encoded, param_type)
 
     def write(self, msg) -> float:
         """Pack and send one message; returns the perf_counter time it was handed to the OS."""

@@ -14,6 +14,7 @@ landing, lands and disarms.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -25,12 +26,16 @@ from arsquad.sim.vehicle import VehicleParams
 from arsquad.tasks import core
 from arsquad.tasks.config import TaskConfig
 from arsquad.tasks.trace import Trace, TraceRecorder
-from bridge.pilot.identify import is_autopilot_heartbeat, supported_controls
+from bridge.pilot.ardupilot import ArduCopterSequence
+from bridge.pilot.identify import WHY_NO_MOTORS, autopilot_name, is_autopilot_heartbeat, supported_controls
 from bridge.pilot.link import DEFAULT_CONNECT, AutopilotLink, PilotError
 from bridge.pilot.px4 import Px4Sequence
 from bridge.pilot.safety import SafetyLimits, safety_trip
-from bridge.pilot.setpoint import checked_action, setpoint_message
-from bridge.pilot.telemetry import state_from_telemetry
+from bridge.pilot.setpoint import checked_action, setpoint_message, thrust_scale
+from bridge.pilot.telemetry import heading_aligned, state_from_telemetry, yaw_enu_rad
+
+HOVER_SAMPLE_S = 1.0  # autopilot seconds of steady hold whose thrust setpoints give PX4's hover thrust
+SEQUENCES = {"PX4": Px4Sequence, "arsquad sim": Px4Sequence, "ArduCopter": ArduCopterSequence}
 
 
 @dataclass
@@ -44,6 +49,8 @@ class FlightResult:
     lockstep: bool = False
     autopilot: str = ""
     latencies_s: list = field(default_factory=list)  # telemetry received -> setpoint sent
+    thrust_scale: float = 1.0  # autopilot's hover thrust / the trained vehicle's (ctbr)
+    heading_offset_deg: float = 0.0  # vehicle's heading at the policy's start - the task's (ENU)
 
     def summary(self, target_enu_m) -> dict:
         tr = self.trace
@@ -61,6 +68,8 @@ class FlightResult:
             "landed": self.landed,
             "disarmed": self.disarmed,
             "end_reason": self.reason,
+            "thrust_scale": self.thrust_scale,
+            "heading_offset_deg": self.heading_offset_deg,
         }
 
 
@@ -70,7 +79,7 @@ class PilotConfig:
     duration_s: float = 10.0
     limits: SafetyLimits = field(default_factory=SafetyLimits)
     heartbeat_wait_s: float = 10.0  # for the first autopilot heartbeat
-    takeoff_timeout_s: float = 60.0  # simulated-or-real seconds to reach the start height
+    takeoff_timeout_s: float = 90.0  # wall s for pre-arm health (ArduCopter: 41 s simulated), and then the climb
     land_timeout_s: float = 60.0
     pre_offboard_setpoints_s: float = 0.5  # the stream PX4 wants before the switch
     land_after: bool = True
@@ -96,6 +105,8 @@ class Pilot:
         self.sequence = Px4Sequence(self.link)
         self.autopilot = ""
         self.autopilot_version = None
+        self.thrust_scale = 1.0
+        self.heading_offset_rad: float | None = None  # set at the policy's start
         self.lockstep = False
         self.latencies: list = []  # telemetry in -> setpoint handed to the OS, per step
         self.send_latencies: list = []  # the same until sendto returned
@@ -141,32 +152,44 @@ class Pilot:
         except PilotError:
             self.autopilot_version = None
         controls = supported_controls(self.autopilot_version)
-        who = "arsquad sim" if "motors" in controls else ("PX4" if hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 else f"autopilot {hb.autopilot}")
+        who = autopilot_name(hb, self.autopilot_version)
         self.autopilot = who
+        if who not in SEQUENCES:
+            raise PilotError(f"{who} is not an autopilot the pilot knows (PX4, ArduCopter, arsquad sim)")
+        self.sequence = SEQUENCES[who](link)
+        link.dispatch(hb)  # its mode, in the sequence's terms
         if self.policy.control not in controls:
+            why = WHY_NO_MOTORS.get(who, "")
             raise PilotError(
                 f"the policy's control level {self.policy.control!r} cannot be flown on {who} "
-                f"(it takes {', '.join(controls)}; PX4 v1.14+ has no SET_ACTUATOR_CONTROL_TARGET)"
+                f"(it takes {', '.join(controls)}{'; ' + why if why else ''})"
             )
         interval_us = int(round(1e6 / self.policy.control_rate_hz))
         streams = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us),
                    (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, interval_us),
-                   (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000)]  # fmt: skip
+                   (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000),
+                   *self.sequence.extra_streams_us.items()]  # fmt: skip
         if who == "arsquad sim":  # its ACTUATOR_OUTPUT_STATUS carries the rotor speeds
             streams.append((mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, interval_us))
         for msg_id, us in streams:
             result = link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, us)
             if result != mavlink.MAV_RESULT_ACCEPTED:
                 raise PilotError(f"autopilot refused the stream of message {msg_id} at {1e6 / us:g} Hz")
+        self.sequence.wait_ready(self.config.takeoff_timeout_s)  # ArduCopter: its position only then
         link.wait_for(lambda: link.fresh(1.0), 3.0, "fresh LOCAL_POSITION_NED and ATTITUDE_QUATERNION")
         self.lockstep = link.read_param("SIM_LOCKSTEP") == 1.0
         link.event(f"connected to {who} (system {link.target[0]}), {'lockstep' if self.lockstep else 'real time'}")
 
     def state(self) -> np.ndarray:
+        """The latest telemetry as a state row; under the policy, in the task's frame (turned
+        about the vertical so that the policy's start heading is the task's)."""
         latest = self.link.latest
         actuators = latest.get("ACTUATOR_OUTPUT_STATUS") if self.autopilot == "arsquad sim" else None
-        return state_from_telemetry(latest["LOCAL_POSITION_NED"], latest["ATTITUDE_QUATERNION"],
-                                    actuators, self.params.max_rotor_speed_rad_s)  # fmt: skip
+        s = state_from_telemetry(latest["LOCAL_POSITION_NED"], latest["ATTITUDE_QUATERNION"],
+                                 actuators, self.params.max_rotor_speed_rad_s)  # fmt: skip
+        if self.heading_offset_rad is None:
+            return s
+        return heading_aligned(s, self.heading_offset_rad, self.task.target_position_enu_m)
 
     def arm_and_take_off(self) -> None:
         start_up_m = self.task.start_position_enu_m[2]
@@ -177,7 +200,8 @@ class Pilot:
     def send_action(self, action: np.ndarray) -> float:
         """Send the setpoint of an action; returns the perf_counter time it was handed to the OS."""
         t_ms = int(self.link.latest["LOCAL_POSITION_NED"].time_boot_ms)
-        return self.link.write(setpoint_message(action, self.policy.control, self.params, t_ms, *self.link.target))
+        msg = setpoint_message(action, self.policy.control, self.params, t_ms, *self.link.target, self.thrust_scale)
+        return self.link.write(msg)
 
     def fly_policy(self) -> tuple[str, Trace]:
         """Offboard control by the policy until the duration, Ctrl-C or a safety trip."""
@@ -192,15 +216,27 @@ class Pilot:
                 self.send_action(hover)
                 last_sent[0] = time.monotonic()
 
-        end = time.monotonic() + self.config.pre_offboard_setpoints_s
-        while time.monotonic() < end:
-            stream_hover()
-            link.pump(period / 2)
+        if self.policy.control == "ctbr":  # the same multiple of the weight on the autopilot's airframe
+            hover_thrust, source = self._hover_thrust()
+            self.thrust_scale = thrust_scale(hover_thrust, self.params.hover_collective_thrust)
+            if self.thrust_scale != 1.0:
+                link.event(f"thrust scaled by {self.thrust_scale:.4f}: the autopilot hovers at {hover_thrust:.4f} ({source}), "
+                           f"the policy's {self.params.name} at {self.params.hover_collective_thrust:.4f}")
+        if self.sequence.stream_before_switch:
+            end = time.monotonic() + self.config.pre_offboard_setpoints_s
+            while time.monotonic() < end:
+                stream_hover()
+                link.pump(period / 2)
         # in lockstep, a setpoint in OFFBOARD advances time: none until the policy's first
         self.sequence.start_offboard(stream_hover, self.lockstep)
         if self.lockstep:
             self._request_current_telemetry()
         recorder = TraceRecorder()
+        start_yaw_rad = math.radians(self.task.start_euler_deg[2])
+        self.heading_offset_rad = yaw_enu_rad(self.state()) - start_yaw_rad
+        if abs(self.heading_offset_rad) > math.radians(1.0):
+            link.event(f"heading {math.degrees(self.heading_offset_rad):+.1f} deg from the task's start: "
+                       "the policy flies in the task's frame turned with it")
         state = self.state()
         memory = core.initial_memory(self.task, state)
         recorder.add(link.latest_time_s(), state[0])
@@ -220,9 +256,9 @@ class Pilot:
                 if self._received_at is not None:
                     self.latencies.append(handed_s - self._received_at)
                     self.send_latencies.append(time.perf_counter() - self._received_at)
-                t_prev = link.latest["LOCAL_POSITION_NED"].time_boot_ms
+                t_prev = (link.latest["LOCAL_POSITION_NED"].time_boot_ms, link.latest["ATTITUDE_QUATERNION"].time_boot_ms)
                 try:
-                    self._wait_new_telemetry(t_prev)
+                    self._wait_new_telemetry(*t_prev)
                 except PilotError as exc:
                     reason = str(exc)
                     break
@@ -241,6 +277,34 @@ class Pilot:
         self.success = reason == "duration" and bool(core.success(self.task, state, memory, np.array([False]))[0])
         return reason, trace
 
+    def _hover_thrust(self) -> tuple[float | None, str]:
+        """The autopilot's normalised hover thrust and where it came from. On PX4, the mean
+        thrust setpoint (ATTITUDE_TARGET) of its steady hold over HOVER_SAMPLE_S: MPC_THR_HOVER
+        is the airframe's nominal figure (SIH: 0.5 where it holds at 0.49), which PX4's hover
+        thrust estimator corrects in flight. Elsewhere the sequence's parameter (ArduCopter's
+        MOT_THST_HOVER is learned in flight; arsquad's MPC_THR_HOVER is its vehicle's)."""
+        link = self.link
+        name = self.sequence.hover_thrust_param
+        if self.autopilot != "PX4":
+            return link.read_param(name), name
+        interval_us = int(round(1e6 / self.policy.control_rate_hz))
+        link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, interval_us)
+        samples: dict[int, float] = {}
+
+        def sampled():
+            m = link.latest.get("ATTITUDE_TARGET")
+            if m is not None:
+                samples[m.time_boot_ms] = m.thrust
+            return len(samples) > 1 and (max(samples) - min(samples)) / 1000.0 >= HOVER_SAMPLE_S
+
+        try:
+            link.wait_for(sampled, 3.0 * HOVER_SAMPLE_S + 1.0, "PX4's thrust setpoints in the hold")
+        except PilotError:
+            return link.read_param(name), name
+        finally:
+            link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, 0)  # its default
+        return float(np.mean(list(samples.values()))), f"mean thrust setpoint of the hold over {HOVER_SAMPLE_S:g} s"
+
     def _request_current_telemetry(self) -> None:
         """REQUEST_MESSAGE the telemetry of now: in lockstep, time stands still until the first
         setpoint, and the policy's first action must answer the state it starts from."""
@@ -255,14 +319,16 @@ class Pilot:
         link.wait_for(lambda: all(link.arrivals.get(k, 0) > n for k, n in before.items()), 2.0,
                       "the telemetry of the OFFBOARD start")  # fmt: skip
 
-    def _wait_new_telemetry(self, t_prev_ms: int) -> None:
-        """Until both position and attitude are newer than t_prev_ms (one control period on)."""
+    def _wait_new_telemetry(self, lpn_prev_ms: int, aq_prev_ms: int) -> None:
+        """Until both position and attitude are newer than those of the last step (one control
+        period on: the loop runs on the autopilot's clock, whatever its speed). Either may come
+        first (ArduCopter sends its attitude a little before its position)."""
         link = self.link
         limits = self.config.limits
         end = time.monotonic() + limits.telemetry_timeout_s
         while True:
             lpn, aq = link.latest.get("LOCAL_POSITION_NED"), link.latest.get("ATTITUDE_QUATERNION")
-            if lpn.time_boot_ms > t_prev_ms and aq.time_boot_ms >= lpn.time_boot_ms:
+            if lpn.time_boot_ms > lpn_prev_ms and aq.time_boot_ms > aq_prev_ms:
                 self._received_at = time.perf_counter()
                 return
             now = time.monotonic()
@@ -290,6 +356,11 @@ class Pilot:
             reason, trace = self.fly_policy()
             landed, disarmed = self.hand_back(reason)
             return FlightResult(reason, trace, self.success, self.events, landed, disarmed, self.lockstep,
-                                self.autopilot, list(self.latencies))  # fmt: skip
+                                self.autopilot, list(self.latencies), self.thrust_scale,
+                                math.degrees(self.heading_offset_rad or 0.0))  # fmt: skip
         finally:
-            self.close()
+            try:
+                if self.link.conn is not None:
+                    self.sequence.restore()  # what the sequence changed for the flight (ArduCopter's GUID_OPTIONS)
+            finally:
+                self.close()

@@ -22,6 +22,9 @@ AT_START_M = 0.3  # the takeoff is done within this of the start height, below t
 
 class Px4Sequence:
     name = "PX4"
+    hover_thrust_param = "MPC_THR_HOVER"  # normalised hover thrust of the airframe
+    extra_streams_us = {mavlink.MAVLINK_MSG_ID_SYS_STATUS: 200_000}  # the armable bit, at 5 Hz
+    stream_before_switch = True  # PX4 refuses OFFBOARD unless setpoints stream already
 
     def __init__(self, link: AutopilotLink) -> None:
         self.link = link
@@ -51,9 +54,19 @@ class Px4Sequence:
 
         link.wait_for(shown, 3.0, f"the heartbeat to show {mode.label}")
 
+    def wait_ready(self, timeout_s: float) -> None:
+        """Until PX4 is armable: SYS_STATUS health has MAV_SYS_STATUS_PREARM_CHECK."""
+        link = self.link
+
+        def armable():
+            status = link.latest.get("SYS_STATUS")
+            return status is not None and status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+
+        link.wait_for(armable, timeout_s, "PX4's pre-arm checks (SYS_STATUS PREARM_CHECK)")
+
     def arm_and_take_off(self, start_up_m: float, state, timeout_s: float) -> None:
-        """Arm, take off to start_up_m (ENU up, m) and wait for the steady hold there; state()
-        gives the latest state row from telemetry."""
+        """Arm, take off to start_up_m (ENU up, m) and wait for the steady hold there;
+        state() gives the latest state row from telemetry."""
         link = self.link
         link.set_param("MIS_TAKEOFF_ALT", start_up_m)
         result = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -72,6 +85,9 @@ class Px4Sequence:
     def start_offboard(self, keep_alive, lockstep: bool) -> None:
         """Into OFFBOARD; in lockstep a setpoint advances time, so none is streamed meanwhile."""
         self.set_mode(Mode.OFFBOARD, keep_alive=None if lockstep else keep_alive, lockstep=lockstep)
+
+    def restore(self) -> None:
+        """Nothing to put back: the pilot changes only MIS_TAKEOFF_ALT, which it means to."""
 
     def left_offboard(self) -> str | None:
         """Why the policy no longer has control (the autopilot switched away), or None."""

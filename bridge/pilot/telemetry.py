@@ -9,6 +9,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from arsquad.sim import frames
 from arsquad.sim.dynamics import make_state
+from arsquad.sim.layout import S
 
 
 def state_from_telemetry(lpn, aq, actuators=None, max_rotor_speed_rad_s: float = 0.0) -> np.ndarray:
@@ -30,9 +31,31 @@ def state_from_telemetry(lpn, aq, actuators=None, max_rotor_speed_rad_s: float =
     )  # fmt: skip
 
 
-def param_value(msg) -> float:
-    """A PARAM_VALUE's value; integers are encoded bytewise in the float field, as PX4 does."""
-    if msg.param_type in (mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32,
+def heading_aligned(state: np.ndarray, yaw_offset_rad: float, pivot_enu_m) -> np.ndarray:
+    """The state turned by -yaw_offset_rad about the vertical through pivot_enu_m (ENU; yaw
+    counter-clockwise seen from above): the task frame of a vehicle that faces yaw_offset_rad
+    further than the task's start heading. Gravity is the only world direction of the dynamics and
+    of hover's reward, so the turned flight is the same flight; body rates and rotor speeds are
+    body quantities and stay as they are."""
+    turn_enu = frames.quat_from_euler(0.0, 0.0, -float(yaw_offset_rad))
+    pivot = np.asarray(pivot_enu_m, dtype=float)
+    out = np.array(state, dtype=float, copy=True)
+    out[:, S.POS] = pivot + frames.quat_rotate(turn_enu, out[:, S.POS] - pivot)
+    out[:, S.VEL] = frames.quat_rotate(turn_enu, out[:, S.VEL])
+    out[:, S.QUAT] = frames.quat_canonical(frames.quat_multiply(turn_enu, out[:, S.QUAT]))
+    return out
+
+
+def yaw_enu_rad(state: np.ndarray) -> float:
+    """The heading (ENU yaw, rad) of a state row's attitude."""
+    return float(frames.euler_from_quat(np.asarray(state)[0, S.QUAT])[2])
+
+
+def param_value(msg, bytewise: bool = True) -> float:
+    """A PARAM_VALUE's value. Integers travel bytewise in the float field where the autopilot
+    says MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE (PX4, arsquad), as plain float values
+    otherwise (ArduPilot's C cast)."""
+    if bytewise and msg.param_type in (mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32,
                           mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT16,
                           mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT8):  # fmt: skip
         return float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])

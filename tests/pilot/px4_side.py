@@ -11,7 +11,9 @@ What it holds to, as PX4 does:
   - SET_ACTUATOR_CONTROL_TARGET is dropped (removed in v1.14);
   - OFFBOARD is refused (TEMPORARILY_REJECTED) unless setpoints arrive at >= 2 Hz already;
     losing the stream for COM_OF_LOSS_T (1 s) switches to Hold (COM_OBL_RC_ACT 5 analogue);
-  - streams LOCAL_POSITION_NED / ATTITUDE_QUATERNION / EXTENDED_SYS_STATE at requested rates.
+  - streams LOCAL_POSITION_NED / ATTITUDE_QUATERNION / EXTENDED_SYS_STATE / SYS_STATUS /
+    ATTITUDE_TARGET at requested rates, SYS_STATUS with the armable bit (MAV_SYS_STATUS_PREARM_CHECK)
+    in its health, ATTITUDE_TARGET with the thrust it is flying.
 Its physics are arsquad's x500 (PX4 SITL would run Gazebo's), its Hold and takeoff a simple
 position loop: what is under test is the pilot's conformance to PX4's rules, not the physics.
 """
@@ -50,7 +52,9 @@ class Px4Side(threading.Thread):
         self.log: list[tuple[str, object]] = []  # (event, detail) for the test to check
         self.acks: list[tuple[int, int, int, int]] = []  # (command, result, target sys, target comp)
         self.setpoint_times: list[float] = []
-        self.rates_hz = {"LOCAL_POSITION_NED": 0.0, "ATTITUDE_QUATERNION": 0.0, "EXTENDED_SYS_STATE": 1.0}
+        self.rates_hz = {"LOCAL_POSITION_NED": 0.0, "ATTITUDE_QUATERNION": 0.0, "EXTENDED_SYS_STATE": 1.0, "SYS_STATUS": 5.0,
+                         "ATTITUDE_TARGET": 0.0}
+        self.flown_thrust = 0.0  # the collective of the latest physics step
         self.takeoff_alt_m = 2.5
         self.last_ctbr = None
         self.t_s = 0.0
@@ -119,6 +123,11 @@ class Px4Side(threading.Thread):
             q = frames.quat_enu_flu_to_ned_frd(s[S.QUAT])
             w = frames.flu_to_frd(s[S.RATES])
             self.conn.mav.attitude_quaternion_send(t_ms, *map(float, q), *map(float, w), [0.0] * 4)
+        elif kind == "ATTITUDE_TARGET":
+            self.conn.mav.attitude_target_send(t_ms, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, float(self.flown_thrust))
+        elif kind == "SYS_STATUS":
+            sensors = mavlink.MAV_SYS_STATUS_PREARM_CHECK | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            self.conn.mav.sys_status_send(sensors, sensors, sensors, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
         else:
             landed = mavlink.MAV_LANDED_STATE_ON_GROUND if s[S.POS][2] < 0.05 and not self._climbing() else mavlink.MAV_LANDED_STATE_IN_AIR
             self.conn.mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
@@ -151,6 +160,7 @@ class Px4Side(threading.Thread):
                 self.log.append(("disarmed", "landed"))
         else:
             cmd = self._hold_command(getattr(self, "hold_at", self.state[0, S.POS]))
+        self.flown_thrust = cmd[0]
         self.state = dynamics.step(self.state, cmd[None], self.params, "ctbr", n_steps=int(round(dt / self.params.physics_dt_s)))
 
     def _handle(self, msg) -> None:
@@ -179,7 +189,9 @@ class Px4Side(threading.Thread):
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             names = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
                      mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION",
-                     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE"}  # fmt: skip
+                     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
+                     mavlink.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS",
+                     mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: "ATTITUDE_TARGET"}  # fmt: skip
             name = names.get(int(msg.param1))
             if name is None:
                 self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED)
