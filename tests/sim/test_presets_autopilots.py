@@ -46,6 +46,10 @@ AP_HOVER_THRUST_MEASURED = 0.375  # GUID_OPTIONS 8 thrust that holds height, mea
 AP_G_PER_UNIT_THRUST_MEASURED = 2.72  # vertical accel / g per unit thrust (steps +-0.1), measured
 AP_RATE_RLL_PID = (0.135, 0.135, 0.0036)  # ATC_RAT_RLL_P/I/D (= PIT) read off the binary
 AP_RATE_YAW_PID = (0.3, 0.02, 0.0)  # ATC_RAT_YAW_P/I/D (copter.parm) read off the binary
+# the preset's yaw D instead of ATC_RAT_YAW_D 0: it stands for ArduCopter's yaw input shaping
+# (ATC_ACCEL_Y_MAX, FLTE 2.5 Hz) so that a 1 rad/s yaw step reaches half in the measured 301 ms
+AP_YAW_D_STANDIN = 0.8
+AP_YAW_T50_MEASURED_MS = 301.0
 AP_MIX_FACTOR = 0.5  # AP_MotorsMatrix normalises each axis' factors to +-0.5
 # quad_plus_motors: (angle clockwise from the nose, deg; +1 CCW)
 AP_PLUS_MOTORS = ((90, 1), (-90, 1), (0, -1), (180, -1))
@@ -148,7 +152,10 @@ def test_rate_gains_are_the_autopilots_converted(name, to_accel, roll_pid, yaw_p
     for axis, (p, i, d), g in ((0, roll_pid, roll_gain), (1, roll_pid, roll_gain), (2, yaw_pid, yaw_gain)):
         assert rc.p_per_s[axis] == pytest.approx(p * g, rel=2e-3)
         assert rc.i_per_s2[axis] == pytest.approx(i * g, rel=2e-3)
-        assert rc.d[axis] == pytest.approx(d * g, rel=2e-3, abs=1e-9)
+        if name == "ardupilot-quad" and axis == 2:
+            assert d == 0.0 and rc.d[axis] == AP_YAW_D_STANDIN
+        else:
+            assert rc.d[axis] == pytest.approx(d * g, rel=2e-3, abs=1e-9)
 
 
 def _rate_step(v, axis: int, amplitude_rad_s: float, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -195,3 +202,12 @@ def test_roll_rate_step_rises_as_the_real_autopilot_did(name):
     v = load_vehicle(name)
     t, rate = _rate_step(v, 0, 1.0, 0.5)
     assert _t63(t, rate, 1.0) * 1e3 == pytest.approx(MEASURED_T63_MS[name], abs=25.0)
+
+
+def test_ardupilot_yaw_step_is_as_slow_as_the_real_one():
+    """The measured 1 rad/s yaw step of ArduCopter (half in 301 ms, held for 0.3 s): the preset,
+    with its stand-in yaw D, within 40 ms of it."""
+    v = load_vehicle("ardupilot-quad")
+    t, rate = _rate_step(v, 2, 1.0, 0.6)
+    t50 = float(t[np.nonzero(rate >= 0.5)[0][0]])
+    assert t50 * 1e3 == pytest.approx(AP_YAW_T50_MEASURED_MS, abs=40.0)

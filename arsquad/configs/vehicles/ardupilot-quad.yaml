@@ -55,11 +55,15 @@ physics_rate_hz: 400.0  # ArduCopter's SCHED_LOOP_RATE: its rate controller runs
 #   yaw:        4 * 0.5 * T_max * 0.016 m / Izz = 13.66 rad/s^2
 # and the gains below are ATC_RAT_{RLL,PIT,YAW}_{P,I,D} times these (ATC_RAT_YAW_P/I from
 # copter.parm). ArduCopter low-passes the rate target (FLTT 20 Hz), the D term (FLTD 20 Hz), the
-# yaw error (FLTE 2.5 Hz) and the gyro (INS_GYRO_FILTER 20 Hz); arsquad's controller has no
-# filters.
+# yaw error (FLTE 2.5 Hz) and the gyro (INS_GYRO_FILTER 20 Hz), and shapes GUIDED body-rate
+# input by its acceleration limits (ATC_ACCEL_R_MAX 1100 deg/s^2, ATC_ACCEL_Y_MAX 270 deg/s^2);
+# arsquad's controller has neither. The slow yaw matters (a policy trained on the bare yaw gains
+# drove ArduCopter into a growing yaw oscillation): the yaw D below (ATC_RAT_YAW_D is 0) stands
+# for them, making the 1 rad/s yaw step reach half in 300 ms as the binary's did (301 ms; 168 ms
+# with d 0). Measured roll steps: 50% in 56 ms, 63% in 66 ms, peak 1.04 (here 33, 48, 1.04).
 rate_controller:
   p_per_s: [40.35, 40.35, 4.098]  # ATC_RAT_RLL_P = ATC_RAT_PIT_P 0.135, ATC_RAT_YAW_P 0.3
   i_per_s2: [40.35, 40.35, 0.2732]  # ATC_RAT_RLL_I = ATC_RAT_PIT_I 0.135, ATC_RAT_YAW_I 0.02
-  d: [1.076, 1.076, 0.0]  # ATC_RAT_RLL_D = ATC_RAT_PIT_D 0.0036, ATC_RAT_YAW_D 0
+  d: [1.076, 1.076, 0.8]  # ATC_RAT_RLL_D = ATC_RAT_PIT_D 0.0036; yaw: see above
   integrator_limit_rad: 3.7  # ATC_RAT_RLL_IMAX 0.5 (normalised) / ATC_RAT_RLL_I 0.135
   max_rate_rad_s: [3.84, 3.84, 3.49]  # the action scale of the other presets
