@@ -126,9 +126,10 @@ class FlightReport:
 
 
 def fly_takeoff_hold_land(
-    api: Px4Api, t0_wall: float, hold_s: float = 10.0, climb_to_m: float = math.nan, settle_s: float = 3.0, timeout_s: float = 120.0
+    api: Px4Api, t0_wall: float, hold_s: float = 10.0, climb_to_m: float = math.nan, settle_s: float = 5.0, timeout_s: float = 120.0
 ) -> FlightReport:
-    """Arm, AUTO.TAKEOFF, wait for AUTO.LOITER (Hold) and `settle_s` more, record the largest
+    """Arm, AUTO.TAKEOFF, wait for AUTO.LOITER (Hold) and `settle_s` more (PX4 enters Hold a few
+    decimetres below the takeoff altitude and climbs the rest in it), record the largest
     distance from where it settled over `hold_s` of PX4 time, AUTO.LAND, wait for the disarm.
     `climb_to_m`: also note when the altitude first passed it. Bounded by `timeout_s` wall each."""
     r = FlightReport()
