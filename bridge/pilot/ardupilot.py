@@ -97,13 +97,7 @@ class ArduCopterSequence:
                               keep_alive=keep_alive)  # fmt: skip
         if result != mavlink.MAV_RESULT_ACCEPTED:
             raise PilotError(f"ArduCopter refused mode {mode.label} (result {result})")
-
-        def shown():
-            if keep_alive is not None:
-                keep_alive()
-            return link.mode is mode
-
-        link.wait_for(shown, 3.0, f"the heartbeat to show {mode.label}")
+        link.wait_mode_shown(mode, keep_alive)
 
     def wait_ready(self, timeout_s: float) -> None:
         link = self.link

@@ -144,6 +144,17 @@ class AutopilotLink:
                 raise PilotError(f"timed out after {timeout_s:g} s waiting for {what}")
             self.pump(min(0.1, max(0.0, end - time.monotonic())))
 
+    def wait_mode_shown(self, mode, keep_alive=None, timeout_s: float = 3.0) -> None:
+        """Until the heartbeat shows `mode` (a mode switch is done when it shows, not when it is
+        acknowledged); keep_alive(), if given, runs meanwhile."""
+
+        def shown():
+            if keep_alive is not None:
+                keep_alive()
+            return self.mode is mode
+
+        self.wait_for(shown, timeout_s, f"the heartbeat to show {mode.label}")
+
     def fresh(self, max_age_s: float) -> bool:
         now = time.monotonic()
         return all(now - self.latest_at.get(k, -1e9) <= max_age_s for k in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"))

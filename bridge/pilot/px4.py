@@ -46,13 +46,7 @@ class Px4Sequence:
             link.mode = mode
             link.event(f"mode {mode.label} (acknowledged; lockstep)")
             return
-
-        def shown():
-            if keep_alive is not None:
-                keep_alive()
-            return link.mode is mode
-
-        link.wait_for(shown, 3.0, f"the heartbeat to show {mode.label}")
+        link.wait_mode_shown(mode, keep_alive)
 
     def wait_ready(self, timeout_s: float) -> None:
         """Until PX4 is armable: SYS_STATUS health has MAV_SYS_STATUS_PREARM_CHECK."""

@@ -111,6 +111,8 @@ class Px4Side(threading.Thread):
             sleep = wall0 + self.t_s - time.monotonic()
             if sleep > 0:
                 time.sleep(sleep)
+            elif sleep < -0.05:  # descheduled on a busy machine: give the lost time up, as PX4 SITL
+                wall0 -= sleep   # does, rather than race through it (no setpoint could answer)
         self.conn.close()
 
     def _send_stream(self, kind: str) -> None:
