@@ -18,7 +18,7 @@ if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
     {
         "$VENV/bin/python" -m pip install --upgrade pip &&
         "$VENV/bin/python" -m pip install "torch==2.13.0" &&  # first: its CPU wheel, not a CUDA build via sb3
-        "$VENV/bin/python" -m pip install -e "$ROOT[dev,baselines]"
+        "$VENV/bin/python" -m pip install -e "$ROOT[dev,baselines,ray]"
     } > "$VENV/install.log" 2>&1 || { tail -n 30 "$VENV/install.log" >&2; exit 1; }
     "$VENV/bin/rerun" analytics disable >/dev/null 2>&1 || true
     echo "$WANT" > "$STAMP"
