@@ -77,7 +77,9 @@ def test_mavsdk_connects_within_2s_and_reads_telemetry():
         async def main():
             drone = await connect(grpc_port, timeout=5.0)
             connected_after = time.monotonic() - t0
-            health = await first(drone.telemetry.health(), lambda h: h.is_armable, 10.0)
+            # MAVSDK's home flag follows the HOME_POSITION it requests on connect, which may come
+            # after the first armable SYS_STATUS: wait for both, bounded
+            health = await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_home_position_ok, 10.0)
             pos = await first(drone.telemetry.position())
             att = await first(drone.telemetry.attitude_euler())
             home = await first(drone.telemetry.home())
@@ -189,15 +191,19 @@ def test_mavsdk_mission_upload_and_flight():
                 async for p in drone.mission.mission_progress():
                     progress.append((p.current, p.total))
 
-            watcher = asyncio.ensure_future(watch())
             seen = []
+
+            async def track():  # every LOCAL_POSITION_NED (30 Hz): sparse polls can miss a waypoint
+                async for pv in drone.telemetry.position_velocity_ned():
+                    seen.append((pv.position.north_m, pv.position.east_m, -pv.position.down_m))
+
+            watcher, tracker = asyncio.ensure_future(watch()), asyncio.ensure_future(track())
             end = time.monotonic() + 60.0
             while not await drone.mission.is_mission_finished():
                 assert time.monotonic() < end, "mission did not finish"
-                pv = await first(drone.telemetry.position_velocity_ned())
-                seen.append((pv.position.north_m, pv.position.east_m, -pv.position.down_m))
                 await asyncio.sleep(0.1)
             watcher.cancel()
+            tracker.cancel()
             await drone.action.land()
             await first(drone.telemetry.armed(), lambda a: not a, 40.0)
             return seen, progress
