@@ -21,10 +21,17 @@ class LocalBackend:
         self.collect_stats = collect_stats
 
     def evaluate(self, weights: np.ndarray, mean: np.ndarray, inv_std: np.ndarray, rng: np.random.Generator):
+        return self.evaluate_starts(weights, mean, inv_std, self.sample_starts(weights.shape[0] // 2, rng))
+
+    def sample_starts(self, n_directions: int, rng: np.random.Generator) -> np.ndarray:
+        """The start noise of an iteration: k rows per direction, direction by direction."""
+        return core.sample_init_noise(self.spec.task, rng, n_directions * self.k)
+
+    def evaluate_starts(self, weights: np.ndarray, mean: np.ndarray, inv_std: np.ndarray, noise: np.ndarray):
+        """evaluate() with the start noise given (rows k * d .. k * d + k - 1 for direction d), so
+        a shard of directions (ray_backend) runs exactly the episodes the whole batch runs."""
         n_policies = weights.shape[0]
-        n_dir = n_policies // 2
         # the same k starts (and action delays) for the + and the - rollout of each direction
-        noise = core.sample_init_noise(self.spec.task, rng, n_dir * self.k)
         episodes, _ = episode.start_from_noise(self.spec, np.concatenate([noise, noise]))
         policy_of = np.repeat(np.arange(n_policies), self.k)  # episode j runs policy j // k
         result, seen = fused.rollout_linear(
