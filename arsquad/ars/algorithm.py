@@ -27,6 +27,17 @@ class Backend(Protocol):
         ...
 
 
+class TableBackend(Protocol):
+    def evaluate_offsets(
+        self, weights: np.ndarray, offsets: np.ndarray, noise: float, mean: np.ndarray, inv_std: np.ndarray,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray, RunningStat]:
+        """Backend.evaluate for a backend whose workers hold the run's noise table (ray_backend):
+        sent M, the N offsets and nu, not the 2N policies; each worker rebuilds its policies
+        with steps.perturbed_weights, as iterate does."""
+        ...
+
+
 @dataclass(frozen=True)
 class ArsState:
     weights: np.ndarray  # M
@@ -56,7 +67,7 @@ def initial_state(shape: tuple[int, int], seed: int) -> ArsState:
     return ArsState(np.zeros(shape), RunningStat.empty(shape[1]), 0, 0, rng.bit_generator.state)
 
 
-def iterate(state: ArsState, cfg: ArsConfig, table: NoiseTable, backend: Backend) -> tuple[ArsState, IterationLog]:
+def iterate(state: ArsState, cfg: ArsConfig, table: NoiseTable, backend: Backend | TableBackend) -> tuple[ArsState, IterationLog]:
     """One iteration of Algorithm 2; pure given the state (its RNG state included)."""
     rng = np.random.default_rng()
     rng.bit_generator.state = state.rng_state
@@ -66,8 +77,11 @@ def iterate(state: ArsState, cfg: ArsConfig, table: NoiseTable, backend: Backend
     directions = table.directions(offsets, shape)
     # 2. roll out M + nu delta and M - nu delta with the normalisation frozen for the iteration
     mean, std = state.normalisation(cfg)
-    candidates = steps.perturbed_weights(state.weights, directions, cfg.noise)
-    returns, n_steps, seen = backend.evaluate(candidates, mean, inverse_std(std), rng)
+    if hasattr(backend, "evaluate_offsets"):  # a TableBackend: offsets travel, not 2N matrices
+        returns, n_steps, seen = backend.evaluate_offsets(state.weights, offsets, cfg.noise, mean, inverse_std(std), rng)
+    else:
+        candidates = steps.perturbed_weights(state.weights, directions, cfg.noise)
+        returns, n_steps, seen = backend.evaluate(candidates, mean, inverse_std(std), rng)
     r_plus, r_minus = returns[: cfg.n_directions], returns[cfg.n_directions :]
     # 3. keep the b best directions by max(r+, r-)
     top = steps.select_top_directions(r_plus, r_minus, cfg.b)
