@@ -83,6 +83,13 @@ class PilotConfig:
     land_timeout_s: float = 60.0
     pre_offboard_setpoints_s: float = 0.5  # the stream PX4 wants before the switch
     land_after: bool = True
+    # "policy": the policy's yaw-rate action flies, in the task's frame turned once at its start;
+    # "hold": the frame turns with the vehicle every step (the policy sees no heading error) and
+    # the yaw-rate setpoint is 0, the autopilot's own rate loop holding the heading (real
+    # autopilots: their yaw loops are slower than the one the policies were trained on, and the
+    # policy's yaw action oscillated there; bridge/pilot/README.md); "auto": hold on PX4 and
+    # ArduCopter, policy on arsquad's own vehicle
+    yaw: str = "auto"
 
 
 class Pilot:
@@ -107,6 +114,8 @@ class Pilot:
         self.autopilot_version = None
         self.thrust_scale = 1.0
         self.heading_offset_rad: float | None = None  # set at the policy's start
+        if config.yaw not in ("auto", "policy", "hold"):
+            raise PilotError(f"yaw must be auto, policy or hold (got {config.yaw!r})")
         self.lockstep = False
         self.latencies: list = []  # telemetry in -> setpoint handed to the OS, per step
         self.send_latencies: list = []  # the same until sendto returned
@@ -180,6 +189,11 @@ class Pilot:
         self.lockstep = link.read_param("SIM_LOCKSTEP") == 1.0
         link.event(f"connected to {who} (system {link.target[0]}), {'lockstep' if self.lockstep else 'real time'}")
 
+    @property
+    def yaw_hold(self) -> bool:
+        """Whether the autopilot holds the heading (yaw rate 0) instead of the policy's yaw action."""
+        return self.config.yaw == "hold" or (self.config.yaw == "auto" and self.autopilot in ("PX4", "ArduCopter"))
+
     def state(self) -> np.ndarray:
         """The latest telemetry as a state row; under the policy, in the task's frame (turned
         about the vertical so that the policy's start heading is the task's)."""
@@ -189,6 +203,8 @@ class Pilot:
                                  actuators, self.params.max_rotor_speed_rad_s)  # fmt: skip
         if self.heading_offset_rad is None:
             return s
+        if self.yaw_hold:
+            self.heading_offset_rad = yaw_enu_rad(s) - math.radians(self.task.start_euler_deg[2])
         return heading_aligned(s, self.heading_offset_rad, self.task.target_position_enu_m)
 
     def arm_and_take_off(self) -> None:
@@ -200,6 +216,8 @@ class Pilot:
     def send_action(self, action: np.ndarray) -> float:
         """Send the setpoint of an action; returns the perf_counter time it was handed to the OS."""
         t_ms = int(self.link.latest["LOCAL_POSITION_NED"].time_boot_ms)
+        if self.yaw_hold and self.policy.control == "ctbr":
+            action = np.array([action[0], action[1], action[2], 0.0])
         msg = setpoint_message(action, self.policy.control, self.params, t_ms, *self.link.target, self.thrust_scale)
         return self.link.write(msg)
 
@@ -234,6 +252,8 @@ class Pilot:
         recorder = TraceRecorder()
         start_yaw_rad = math.radians(self.task.start_euler_deg[2])
         self.heading_offset_rad = yaw_enu_rad(self.state()) - start_yaw_rad
+        if self.yaw_hold:
+            link.event("yaw held by the autopilot (yaw-rate setpoint 0); the policy flies thrust, roll and pitch")
         if abs(self.heading_offset_rad) > math.radians(1.0):
             link.event(f"heading {math.degrees(self.heading_offset_rad):+.1f} deg from the task's start: "
                        "the policy flies in the task's frame turned with it")

@@ -123,3 +123,20 @@ def test_guid_options_bit_3_set_others_kept():
     assert with_thrust_as_thrust(0) == 8
     assert with_thrust_as_thrust(8) == 8
     assert with_thrust_as_thrust(0b10101) == 0b11101
+
+
+def test_yaw_mode_is_checked_and_auto_holds_on_real_autopilots():
+    from arsquad.ars.policy import load
+    from arsquad.tasks.config import load_task
+    from bridge.pilot.pilot import Pilot, PilotConfig
+    from tests.pilot.sim_helpers import ROOT
+
+    policy = load(ROOT / "policies" / "hover-x500-ctbr.yaml")
+    params, task = load_vehicle("x500"), load_task("hover")
+    with pytest.raises(PilotError, match="yaw must be"):
+        Pilot(policy, params, task, PilotConfig(yaw="spin"))
+    pilot = Pilot(policy, params, task, PilotConfig())
+    for autopilot, holds in (("PX4", True), ("ArduCopter", True), ("arsquad sim", False)):
+        pilot.autopilot = autopilot
+        assert pilot.yaw_hold is holds
+    assert Pilot(policy, params, task, PilotConfig(yaw="hold")).yaw_hold
