@@ -29,6 +29,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from bridge.autopilot.telemetry import DEFAULT_RATES_HZ  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -152,10 +154,7 @@ def bench_lockstep(args, pilot_streams_only: bool) -> dict:
         stop_vehicle(p)
 
 
-DEFAULT_RATES = {
-    0: 1.0, 1: 5.0, 2: 1.0, 24: 5.0, 30: 100.0, 31: 50.0, 32: 30.0, 33: 50.0, 36: 10.0, 42: 1.0,
-    74: 10.0, 105: 50.0, 111: 10.0, 147: 0.5, 242: 0.5, 245: 5.0, 375: 10.0,
-}  # fmt: skip
+DEFAULT_RATES = DEFAULT_RATES_HZ  # the vehicle's own table (message id -> Hz)
 
 
 def bench_realtime(args) -> tuple[list[dict], float]:
