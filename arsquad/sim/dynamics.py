@@ -331,8 +331,10 @@ def run_in_blocks(kernel, n: int, min_rows: int, row_arrays: tuple, shared: tupl
     one block per thread when n >= min_rows (the kernel must release the GIL), else one call;
     returns the kernel's results, block by block."""
     global _POOL
+    if n < min_rows:
+        return [kernel(*row_arrays, *shared)]
     n_threads = min(thread_count(), n)
-    if n < min_rows or n_threads <= 1:
+    if n_threads <= 1:
         return [kernel(*row_arrays, *shared)]
     if _POOL is None or _POOL._max_workers < n_threads:
         _POOL = ThreadPoolExecutor(n_threads, thread_name_prefix="arsquad-sim")

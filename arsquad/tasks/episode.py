@@ -11,6 +11,7 @@ queue (the hover command stands in for those before the first).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,11 @@ class EpisodeSpec:
     @property
     def hover_action(self) -> np.ndarray:
         return ctl.hover_action(self.params, self.control)
+
+    @functools.cached_property
+    def hover_command(self) -> np.ndarray:
+        """(1, 4) the command of the hover action: what the queue holds before the first."""
+        return ctl.action_to_command(self.hover_action[None], self.params, self.control)
 
     @property
     def control_id(self) -> int:
@@ -114,8 +120,7 @@ def start(spec: EpisodeSpec, state: np.ndarray, delay_steps: np.ndarray | None =
     delay_steps = np.asarray(delay_steps, dtype=np.int64).reshape(n)
     if np.any(delay_steps < 0) or np.any(delay_steps > spec.max_delay_steps):
         raise ValueError(f"action delays must lie in [0, {spec.max_delay_steps}] physics steps")
-    hover = ctl.action_to_command(spec.hover_action[None], spec.params, spec.control)
-    past = np.repeat(hover[:, None, :], n, axis=0).repeat(spec.command_queue_size, axis=1)
+    past = np.broadcast_to(spec.hover_command[:, None, :], (n, spec.command_queue_size, 4)).copy()
     return Episodes(state, core.initial_memory(spec.task, state), delay_steps, past), core.observation(spec.task, state)
 
 

@@ -243,17 +243,18 @@ def fly_row(st, e, queue, past, delay, level, p, dt, k, decay_up, decay_down, w)
     t - q - 1 for the first r physics steps, that of t - q for the rest. past[e] (Q, 4) holds the
     commands of steps t - 1, t - 2, ... (Q = 0: no delay) and is shifted by one."""
     n_past = past.shape[1]
-    if n_past == 0:
-        dynamics.advance_row(st, e, queue, 0, level, p, dt, k, decay_up, decay_down, w)
-        return
-    for i in range(n_past):
-        for c in range(4):
-            queue[1 + i, c] = past[e, i, c]
-    q = delay // k
-    r = delay - q * k
-    if r > 0:
-        dynamics.advance_row(st, e, queue, q + 1, level, p, dt, r, decay_up, decay_down, w)
-    dynamics.advance_row(st, e, queue, q, level, p, dt, k - r, decay_up, decay_down, w)
+    q, r = 0, 0
+    if n_past > 0:
+        for i in range(n_past):
+            for c in range(4):
+                queue[1 + i, c] = past[e, i, c]
+        q = delay // k
+        r = delay - q * k
+    # one or two segments of physics, each with its command held
+    for segment in range(2 if r > 0 else 1):
+        first = segment == 0 and r > 0
+        dynamics.advance_row(st, e, queue, q + 1 if first else q, level, p, dt, r if first else k - r,
+                             decay_up, decay_down, w)  # fmt: skip
     for i in range(n_past):
         for c in range(4):
             past[e, i, c] = queue[i, c]
