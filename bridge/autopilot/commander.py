@@ -117,7 +117,7 @@ class Commander:
         if mode is Mode.OFFBOARD and self.armed and not v.offboard.stream_running():
             v.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
             return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-        if mode is Mode.AUTO_MISSION and not v.mission_server.plan:
+        if mode is Mode.AUTO_MISSION and self.armed and not v.mission_server.plan:  # disarmed: as OFFBOARD
             v.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Mode switch denied: no valid mission")
             return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         if not failsafe and _returns_to(mode):

@@ -119,6 +119,8 @@ class CommandReceiver:
     def _mission_start(self, p) -> int:
         first = p[0]
         mission = self.v.navigator.mission
+        if not mission.plan:
+            return mavlink.MAV_RESULT_DENIED  # real PX4: nothing to start
         if math.isfinite(first) and first != 0:
             if not (first == int(first) and 0 <= first < len(mission.plan)):
                 return mavlink.MAV_RESULT_DENIED

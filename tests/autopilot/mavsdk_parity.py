@@ -228,7 +228,16 @@ def probe(listen_port: int, timeout_s: float = 20.0) -> dict:
         out["GET_MESSAGE_INTERVAL ATTITUDE"] = None if mi is None else mi.interval_us
         out["SET_MESSAGE_INTERVAL ATTITUDE default"] = ack(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 0)
         out["NAV_LAND on the ground, disarmed"] = ack(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+        out["ARM in AUTO.LAND"] = ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         out["DO_SET_MODE AUTO.LOITER"] = ack(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3)
+        out["DO_SET_MODE AUTO.MISSION without a mission"] = ack(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4)
+        out["DO_SET_MODE AUTO.LOITER again"] = ack(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3)
+        out["MISSION_START without a mission"] = ack(mavlink.MAV_CMD_MISSION_START, 0, 0)
+        out["REQUEST_MESSAGE GPS_GLOBAL_ORIGIN"] = ack(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        out["GET_HOME_POSITION"] = ack(mavlink.MAV_CMD_GET_HOME_POSITION)
+        conn.mav.param_set_send(*target, b"COM_OBL_RC_ACT", 4.0, mavlink.MAV_PARAM_TYPE_REAL32)  # an INT32 sent as REAL32
+        pv = answer("PARAM_VALUE", cond=lambda m: m.param_id == "COM_OBL_RC_ACT")
+        out["PARAM_SET INT32 as REAL32"] = None if pv is None else pv.param_type
         out["DISARM when disarmed"] = ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
         conn.mav.param_request_read_send(*target, b"NO_SUCH_PARAM", -1)
         out["PARAM_REQUEST_READ unknown name"] = answer("PARAM_VALUE", cond=lambda m: m.param_id == "NO_SUCH_PARAM") is not None

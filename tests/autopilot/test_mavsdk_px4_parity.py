@@ -149,8 +149,12 @@ def test_streams_alike(px4, sim):
 
 def test_pymavlink_probes_answered_alike(px4, sim):
     """What MAVSDK never asks: unknown command UNSUPPORTED, unknown message DENIED, disarmed
-    OFFBOARD without a stream ACCEPTED, intervals, NAV_LAND on the ground, unknown parameter
-    unanswered, an empty mission."""
-    assert sim.probes == px4.probes
+    OFFBOARD and AUTO.MISSION without a stream or plan ACCEPTED, arming in AUTO.LAND refused,
+    MISSION_START without a plan DENIED, intervals, NAV_LAND on the ground, GPS_GLOBAL_ORIGIN and
+    home on request, unknown parameter unanswered, an empty mission. A PARAM_SET of the wrong type
+    differs (documented): real PX4 sends no PARAM_VALUE, ours echoes the unchanged INT32 value."""
+    mismatch = "PARAM_SET INT32 as REAL32"
+    assert {k: v for k, v in sim.probes.items() if k != mismatch} == {k: v for k, v in px4.probes.items() if k != mismatch}
+    assert px4.probes[mismatch] is None and sim.probes[mismatch] == mavlink.MAV_PARAM_TYPE_INT32
     assert sim.probes["unknown command 31000"] == mavlink.MAV_RESULT_UNSUPPORTED
     assert sim.probes["GET_MESSAGE_INTERVAL ATTITUDE"] == 100_000

@@ -582,9 +582,16 @@ def test_mission_flight_from_the_ground():
     assert frames.enu_to_ned(veh.state[S.POS])[:2] == pytest.approx([0.0, 6.0], abs=1.0)
 
 
-def test_mission_mode_refused_without_a_mission():
+def test_mission_mode_without_a_mission_as_real_px4():
+    """Real PX4 1.16 (test_mavsdk_px4_parity.py's probes): disarmed, AUTO.MISSION without a plan
+    is ACCEPTED (arming then refused); MISSION_START without one DENIED; armed, the switch is
+    TEMPORARILY_REJECTED."""
     veh = make_vehicle()
-    assert command(veh, SET_MODE, *set_mode_params(Mode.AUTO_MISSION))[0] == TEMP_REJECTED
+    assert command(veh, mavlink.MAV_CMD_MISSION_START, 0, 0)[0] == DENIED
+    assert command(veh, SET_MODE, *set_mode_params(Mode.AUTO_MISSION))[0] == ACCEPTED and veh.mode is Mode.AUTO_MISSION
+    assert command(veh, ARM, 1)[0] == TEMP_REJECTED
+    flying = hovering()
+    assert command(flying, SET_MODE, *set_mode_params(Mode.AUTO_MISSION))[0] == TEMP_REJECTED
 
 
 def test_battery_drains_in_flight():
