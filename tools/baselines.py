@@ -287,7 +287,7 @@ def run_arsquad(task: str, seed: int, limit_s: float, record: bool = False, cfg=
 
 class _recording:
     """While active (with a recorder that keeps positions), record every training rollout of
-    arsquad's LocalBackend: its `rollout` is swapped for one that traces all episodes."""
+    arsquad's LocalBackend: its fused rollout is swapped for one that traces all episodes."""
 
     def __init__(self, recorder: EpisodeRecorder, task: str) -> None:
         self.recorder = recorder
@@ -296,27 +296,29 @@ class _recording:
         if not self.recorder.keep_positions:
             return self
         from arsquad.ars import backend
-        from arsquad.tasks import rollout as real
+        from arsquad.ars import fused as real
 
         recorder = self.recorder
 
         class Proxy:
+            state_statistics = staticmethod(real.state_statistics)
+
             @staticmethod
-            def rollout(spec, policy, episodes, obs, record=(), observer=None):
-                res = real.rollout(spec, policy, episodes, obs, record=tuple(range(episodes.n)), observer=observer)
+            def rollout_linear(spec, episodes, *args, **kwargs):
+                res, seen = real.rollout_linear(spec, episodes, *args, **{**kwargs, "record": range(episodes.n)})
                 for i in range(episodes.n):
                     recorder.add(res.returns[i], res.steps[i], res.success[i], res.traces[i].position_enu_m)
-                return res
+                return res, seen
 
-        self._saved = backend.rollout
-        backend.rollout = Proxy
+        self._saved = backend.fused
+        backend.fused = Proxy
         return self
 
     def __exit__(self, *exc):
         if self.recorder.keep_positions:
             from arsquad.ars import backend
 
-            backend.rollout = self._saved
+            backend.fused = self._saved
         return False
 
 

@@ -1,10 +1,16 @@
 """Simulator throughput: full env steps (dynamics, observation, reward, termination) per second.
 
-    python tools/bench_sim.py [--vehicle x500] [--control motors] [--seconds 2]
+    python tools/bench_sim.py [--vehicle x500] [--control motors] [--seconds 2] [--peer l2f]
 
 Prints, for the native vector env at batch 1, 64, 1024 and 4096 and for the single env, env
-steps per second and simulated seconds per wall second, with the physics and control rates.
-Actions are hover plus small noise, so episodes run their full length (with autoresets).
+steps per second and simulated seconds per wall second, with the physics and control rates, and
+the figures measured before the fused kernels of issue 10 (BEFORE, x500 motors). Actions are
+hover plus small noise, so episodes run their full length (with autoresets).
+
+--peer l2f (the optional extra `bench`: pip install -e ".[bench]") also times l2f's vector full
+loop (step, reward, termination, observation, resets of the ended environments) with its RK4 at
+dt = 10 ms, at the same batch sizes in the same run, and prints arsquad's simulated seconds per
+wall second as a multiple of l2f's.
 """
 
 from __future__ import annotations
@@ -17,6 +23,11 @@ import gymnasium as gym
 import numpy as np
 
 import arsquad  # noqa: F401
+
+# env steps/s before the fused kernels (commit 3023aba, x500 motors, this 2-core machine, one
+# other heavy process running): vector env at batch 1, 64, 1024, 4096, then the single env
+BEFORE = {1: 13_508, 64: 359_137, 1024: 902_939, 4096: 1_035_767, "single": 19_163}
+L2F_DT_S = 0.01
 
 
 def _time_loop(step, seconds: float) -> tuple[int, float]:
@@ -36,7 +47,8 @@ def bench_vector(batch: int, args) -> dict:
     rng = np.random.default_rng(0)
     actions = (env.hover_action + rng.normal(0, 0.01, (batch, 4))).astype(np.float32)
     n, elapsed = _time_loop(lambda: env.step(actions), args.seconds)
-    return _row(f"vector env, batch {batch}", n * batch / elapsed, env.spec_)
+    before = BEFORE.get(batch) if (args.vehicle, args.control) == ("x500", "motors") else None
+    return _row(f"vector env, batch {batch}", n * batch / elapsed, env.spec_, before)
 
 
 def bench_single(args) -> dict:
@@ -50,16 +62,64 @@ def bench_single(args) -> dict:
             env.reset()
 
     n, elapsed = _time_loop(step, args.seconds)
-    return _row("single env (gym.make, wrappers included)", n / elapsed, env.unwrapped.spec_)
+    before = BEFORE["single"] if (args.vehicle, args.control) == ("x500", "motors") else None
+    return _row("single env (gym.make, wrappers included)", n / elapsed, env.unwrapped.spec_, before)
 
 
-def _row(name: str, steps_per_s: float, spec) -> dict:
+def bench_l2f(batch: int, args) -> dict:
+    """l2f's vector environment, its full loop per step: step, reward, terminated, observe, and
+    new initial states for the environments that ended (terminated or at the step limit)."""
+    import json
+
+    import l2f
+
+    if batch not in l2f.vector_selector:
+        return {"case": f"l2f vector, batch {batch}", "env_steps_per_s": None, "sim_s_per_wall_s": None}
+    vec = l2f.vector_selector[batch]
+    device, rng = l2f.Device(), vec.VectorRng()
+    env, params = vec.VectorEnvironment(), vec.VectorParameters()
+    state, next_state = vec.VectorState(), vec.VectorState()
+    vec.initialize_rng(device, rng, 0)
+    vec.initialize_environment(device, env)
+    vec.initial_parameters(device, env, params)
+    cfg = json.loads(l2f.parameters_to_json(device, env.environments[0], params.parameters[0]))
+    cfg["integration"]["dt"] = L2F_DT_S  # the same 10 ms RK4 step as arsquad's x500
+    for e, prm in zip(env.environments, params.parameters):
+        l2f.parameters_from_json(device, e, json.dumps(cfg), prm)
+    vec.sample_initial_state(device, env, params, state, rng)
+    action = np.full((batch, env.ACTION_DIM), 2 * cfg["dynamics"]["hovering_throttle_relative"] - 1, dtype=np.float32)
+    obs = np.empty((batch, env.OBSERVATION_DIM), dtype=np.float32)
+    reward = np.empty(batch, dtype=np.float32)
+    done = np.empty(batch, dtype=bool)
+    steps = np.zeros(batch, dtype=np.int64)
+    limit = env.EPISODE_STEP_LIMIT
+    holder = [state, next_state]
+
+    def step():
+        s, s_next = holder
+        vec.step(device, env, params, s, action, s_next, rng)
+        vec.reward(device, env, params, s, action, s_next, reward, rng)
+        vec.terminated(device, env, params, s_next, done, rng)
+        steps[:] += 1
+        ended = done | (steps >= limit)
+        steps[ended] = 0
+        vec.sample_initial_state_if_truncated(device, env, params, s_next, ended, rng)
+        vec.observe(device, env, params, s_next, obs, rng)
+        holder.reverse()
+
+    n, elapsed = _time_loop(step, args.seconds)
+    rate = n * batch / elapsed
+    return {"case": f"l2f vector, batch {batch}", "env_steps_per_s": round(rate), "sim_s_per_wall_s": round(rate * L2F_DT_S, 1)}
+
+
+def _row(name: str, steps_per_s: float, spec, before=None) -> dict:
     return {
         "case": name,
         "env_steps_per_s": round(steps_per_s),
         "sim_s_per_wall_s": round(steps_per_s * spec.task.control_dt_s, 1),
         "physics_rate_hz": spec.params.physics_rate_hz,
         "control_rate_hz": spec.task.control_rate_hz,
+        "before_env_steps_per_s": before,
     }
 
 
@@ -69,17 +129,31 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--control", default="motors", choices=("motors", "ctbr"))
     p.add_argument("--seconds", type=float, default=2.0, help="wall time per measurement")
     p.add_argument("--batches", default="1,64,1024,4096")
+    p.add_argument("--peer", choices=("l2f",), help="also time this peer simulator in the same run")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    rows = [bench_vector(int(b), args) for b in args.batches.split(",")] + [bench_single(args)]
+    from arsquad.warmup import warm
+
+    warm()  # compiled before any timing (a no-op when tools/setup.sh warmed numba's cache)
+    batches = [int(b) for b in args.batches.split(",")]
+    rows = [bench_vector(b, args) for b in batches] + [bench_single(args)]
+    peers = [bench_l2f(b, args) for b in batches] if args.peer == "l2f" else []
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps({"arsquad": rows, "peer": peers}, indent=2))
         return
     print(f"vehicle {args.vehicle}, control {args.control}, physics {rows[0]['physics_rate_hz']:.0f} Hz, "
           f"control {rows[0]['control_rate_hz']:.0f} Hz")
-    print(f"{'case':<42} {'env steps/s':>12} {'sim s / wall s':>15}")
-    for r in rows:
-        print(f"{r['case']:<42} {r['env_steps_per_s']:>12,} {r['sim_s_per_wall_s']:>15,.1f}")
+    print(f"{'case':<42} {'env steps/s':>12} {'sim s / wall s':>15} {'before':>12} {'vs l2f':>8}")
+    for i, r in enumerate(rows):
+        before = f"{r['before_env_steps_per_s']:,}" if r["before_env_steps_per_s"] else "-"
+        ratio = "-"
+        if i < len(peers) and peers[i]["sim_s_per_wall_s"]:
+            ratio = f"{r['sim_s_per_wall_s'] / peers[i]['sim_s_per_wall_s']:.2f}x"
+        print(f"{r['case']:<42} {r['env_steps_per_s']:>12,} {r['sim_s_per_wall_s']:>15,.1f} {before:>12} {ratio:>8}")
+    for r in peers:
+        rate = f"{r['env_steps_per_s']:,}" if r["env_steps_per_s"] else "(no such batch)"
+        sims = f"{r['sim_s_per_wall_s']:,.1f}" if r["sim_s_per_wall_s"] else "-"
+        print(f"{r['case']:<42} {rate:>12} {sims:>15}")
 
 
 if __name__ == "__main__":
