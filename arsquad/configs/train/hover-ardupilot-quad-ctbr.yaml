@@ -6,8 +6,8 @@ vehicle: ardupilot-quad
 control: ctbr
 randomize_init: true
 # the real loop's latency (telemetry age, autopilot tick, link, and ArduCopter's rate input
-# shaping: ~30 ms before a roll step shows), randomised per episode (up to 40 ms: 0.31 m RMS on
-# the binary, yaw swinging; up to 80 ms: 0.07 m), and
+# shaping: ~30 ms before a roll step shows), randomised per episode (up to 60 ms: 0.28-0.33 m
+# RMS on the binary, its yaw swinging by +-20 deg; up to 80 ms: 0.06-0.07 m), and
 # the heading the autopilot hands over: ArduCopter SITL keeps its home heading (353 deg), ENU yaw
 # about 90 deg, with the randomised starts' +-30 deg (a linear policy on the world-frame
 # quaternion trained at yaw 0 succeeds in 5% of its episodes at 90)
