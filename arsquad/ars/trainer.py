@@ -6,6 +6,7 @@ Run folder:
   checkpoint.yaml   everything needed to continue: M, state statistics, RNG state, counters
   traces/eval_NNNN.npz  the tracer: evaluation episodes (states, actions, rewards per step)
   policy.yaml       the final policy
+  backend.yaml      where each session of the run trained: local, or Ray with its cluster size
 Every file is written atomically (a temporary file renamed into place), so an interrupted run
 leaves the previous version of each, and `--resume` continues from the checkpoint to the same
 result as an uninterrupted run.
@@ -32,7 +33,7 @@ from arsquad.ars import algorithm, evaluate
 from arsquad.ars import policy as policy_io
 from arsquad.ars.algorithm import ArsState
 from arsquad.ars.backend import LocalBackend
-from arsquad.ars.config import TrainConfig
+from arsquad.ars.config import ArsConfig, TrainConfig
 from arsquad.ars.noise import NoiseTable
 from arsquad.ars.normalizer import RunningStat
 from arsquad.sim.control import ACTION_NAMES, ACTION_SIZE
@@ -46,6 +47,16 @@ LOG_COLUMNS = (
     "iteration", "timesteps", "wall_s", "reward_mean", "reward_std", "reward_min", "reward_max",
     "sigma_r", "eval_return", "eval_success_rate",
 )  # fmt: skip
+
+
+def local_backend(spec: EpisodeSpec, ars: ArsConfig, table: NoiseTable) -> LocalBackend:
+    """The default backend: every rollout on this machine (table: not needed, the directions
+    arrive as weights)."""
+    return LocalBackend(spec, ars.rollouts_per_direction, ars.reward_shift, ars.normalize_states)
+
+
+# (spec, ARS config, the run's noise table) -> a Backend or TableBackend, e.g. ray_backend's
+BackendFactory = Callable[[EpisodeSpec, ArsConfig, NoiseTable], "algorithm.Backend | algorithm.TableBackend"]
 
 
 class RunError(UserError):
@@ -89,14 +100,12 @@ class TrainResult:
 class Trainer:
     """A stateful shell around algorithm.iterate: the run folder, evaluation, logging."""
 
-    def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
+    def __init__(self, cfg: TrainConfig, run_dir: Path, backend: BackendFactory = local_backend) -> None:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.spec = build_spec(cfg)
         self.table = NoiseTable(cfg.seed, cfg.ars.noise_table_size)
-        self.backend = LocalBackend(
-            self.spec, cfg.ars.rollouts_per_direction, cfg.ars.reward_shift, cfg.ars.normalize_states
-        )
+        self.backend = backend(self.spec, cfg.ars, self.table)
         self.state = algorithm.initial_state((ACTION_SIZE, O.SIZE), cfg.seed)
         self.rows: list[dict] = []
         self.wall_s = 0.0  # wall time of earlier sessions of a resumed run
@@ -104,21 +113,22 @@ class Trainer:
 
     # ---- run folder ---------------------------------------------------------------------------
     @classmethod
-    def create(cls, cfg: TrainConfig, run_dir: Path) -> "Trainer":
+    def create(cls, cfg: TrainConfig, run_dir: Path, backend: BackendFactory = local_backend) -> "Trainer":
         run_dir = Path(run_dir)
         if run_dir.exists() and any(run_dir.iterdir()):
             raise RunError(f"{run_dir}: run folder exists and is not empty (use --resume {run_dir}, or another --out)")
-        trainer = cls(cfg, run_dir)
+        trainer = cls(cfg, run_dir, backend)
         policy_io.atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(config.to_dict(cfg), sort_keys=False))
         return trainer
 
     @classmethod
-    def resume(cls, run_dir: Path) -> "Trainer":
+    def resume(cls, run_dir: Path, backend: BackendFactory = local_backend) -> "Trainer":
+        """Continue from the checkpoint, on any backend (the result does not depend on it)."""
         run_dir = Path(run_dir)
         if not (run_dir / "config.yaml").exists():
             raise RunError(f"{run_dir}: not a run folder (no config.yaml)")
         cfg = config.load(TrainConfig, run_dir / "config.yaml")
-        trainer = cls(cfg, run_dir)
+        trainer = cls(cfg, run_dir, backend)
         ckpt_path = run_dir / "checkpoint.yaml"
         if ckpt_path.exists():
             trainer._load_checkpoint(ckpt_path)
@@ -154,6 +164,16 @@ class Trainer:
         if log.exists():
             with log.open() as f:
                 self.rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= self.state.iteration]
+
+    def _record_backend(self) -> None:
+        """Append this session's backend (its describe(): kind, workers, cluster size) to backend.yaml."""
+        path = self.run_dir / "backend.yaml"
+        sessions = (yaml.safe_load(path.read_text()) or {}).get("sessions", []) if path.exists() else []
+        describe = getattr(self.backend, "describe", None)
+        info = describe() if describe is not None else {"backend": type(self.backend).__name__}
+        started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+        sessions.append({"from_iteration": self.state.iteration, **info, "started_utc": started})
+        policy_io.atomic_write_text(path, yaml.safe_dump({"sessions": sessions}, sort_keys=False))
 
     def _write_log(self) -> None:
         buf = io.StringIO()
@@ -205,6 +225,7 @@ class Trainer:
         stop_after: stop (as if interrupted) once this many iterations are complete."""
         cfg = self.cfg
         self._t0 = time.perf_counter()
+        self._record_backend()
         reached = bool(self.last_eval) and self.last_eval.get("success_rate", 0) >= cfg.eval.success_target
         if self.state.iteration == 0 and not self.rows:
             summary = self._evaluate()
