@@ -6,6 +6,7 @@ import numpy as np
 
 from arsquad.ars import fused
 from arsquad.ars.normalizer import RunningStat
+from arsquad.sim import dynamics
 from arsquad.tasks import core, episode
 from arsquad.tasks.episode import EpisodeSpec
 
@@ -19,6 +20,10 @@ class LocalBackend:
         self.k = int(rollouts_per_direction)
         self.reward_shift = float(reward_shift)
         self.collect_stats = collect_stats
+
+    def describe(self) -> dict:
+        """What the run folder records of this backend (trainer's backend.yaml)."""
+        return {"backend": "local", "threads": dynamics.thread_count()}
 
     def evaluate(self, weights: np.ndarray, mean: np.ndarray, inv_std: np.ndarray, rng: np.random.Generator):
         return self.evaluate_starts(weights, mean, inv_std, self.sample_starts(weights.shape[0] // 2, rng))
