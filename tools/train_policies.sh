@@ -5,7 +5,8 @@ set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 cd "$ROOT"
 names=("$@")
-[ ${#names[@]} -gt 0 ] || names=(hover-udacity-motors hover-x500-motors hover-x500-ctbr hover-crazyflie-motors takeoff-udacity-motors)
+[ ${#names[@]} -gt 0 ] || names=(hover-udacity-motors hover-x500-motors hover-x500-ctbr hover-crazyflie-motors takeoff-udacity-motors
+                                 hover-px4-sih-ctbr hover-ardupilot-quad-ctbr)
 for name in "${names[@]}"; do
     rm -rf "runs/$name"
     arsquad train "$name" --until-success --target 1.0 --out "runs/$name" --quiet
