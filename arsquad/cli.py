@@ -172,7 +172,31 @@ def _add_train(sub) -> None:
     p.add_argument("--target", type=float, metavar="RATE", help="override the evaluation success target (with --until-success)")
     p.add_argument("--list", action="store_true", help="list the shipped training configs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_backend_arguments(p)
     p.set_defaults(func=cmd_train)
+
+
+def _add_backend_arguments(p: argparse.ArgumentParser) -> None:
+    """--backend, --address, --workers: where the rollouts run (docs/ray.md)."""
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="run the rollouts on this machine (default) or on a Ray cluster (needs arsquad[ray])")
+    p.add_argument("--address", metavar="ADDR", help="with --backend ray: Ray's address (auto, ray://HOST:10001, HOST:PORT); none starts a local cluster for this command")
+    p.add_argument("--workers", type=int, metavar="N", help="with --backend ray: Ray workers, one CPU each (default: one per cluster CPU; sizes the local cluster)")
+
+
+def backend_session(args: argparse.Namespace):
+    """A with-context yielding the trainer's backend factory: local, or Ray (joined or started
+    for the command, and left at its end)."""
+    import contextlib
+
+    if args.backend == "ray":
+        from arsquad.ars.ray_backend import session
+
+        return session(args.address, args.workers)
+    if args.address is not None:
+        raise UsageError("--address goes with --backend ray")
+    from arsquad.ars.trainer import local_backend
+
+    return contextlib.nullcontext(local_backend)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -187,7 +211,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume:
         if args.config or args.seed is not None or args.iterations is not None or args.target is not None:
             raise UsageError("--resume takes the run folder's own config; give no CONFIG, --seed, --iterations or --target")
-        trainer = Trainer.resume(Path(args.resume))
     else:
         if not args.config:
             raise UsageError("give a training CONFIG (or --resume DIR); --list shows the shipped ones")
@@ -201,13 +224,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.target is not None:
             cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, success_target=args.target))
         out = Path(args.out) if args.out else Path("runs") / f"{cfg.name}-seed{cfg.seed}"
-        trainer = Trainer.create(cfg, out)
-    bar = None if args.quiet else ProgressBar(trainer.cfg.ars.iterations)
-    try:
-        result = trainer.run(until_success=args.until_success, progress=bar)
-    finally:
-        if bar is not None:
-            bar.close()
+    if args.backend == "local" and args.workers is not None:
+        raise UsageError("--workers goes with --backend ray (local training uses this machine's threads)")
+    with backend_session(args) as backend:
+        trainer = Trainer.resume(Path(args.resume), backend) if args.resume else Trainer.create(cfg, out, backend)
+        bar = None if args.quiet else ProgressBar(trainer.cfg.ars.iterations)
+        try:
+            result = trainer.run(until_success=args.until_success, progress=bar)
+        finally:
+            if bar is not None:
+                bar.close()
     ev = result.eval_summary
     print(
         f"{result.iterations} iterations, {result.timesteps:,} env steps, {result.wall_s:.1f} s; "
