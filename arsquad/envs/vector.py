@@ -83,7 +83,7 @@ class QuadVectorEnv(VectorEnv):
             # this step's action, with reward 0 and no termination
             idx = np.flatnonzero(was_reset)
             fresh = self._reset_envs(idx)
-            episodes = episodes.put(idx, fresh)
+            episodes.assign(idx, fresh)  # the step's episodes are new arrays, ours alone
             obs = obs.copy()
             obs[idx] = core.observation(self.spec_.task, fresh.state)
             reward = reward.copy()

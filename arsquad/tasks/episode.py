@@ -92,6 +92,12 @@ class Episodes:
     def take(self, idx) -> "Episodes":
         return Episodes(self.state[idx], self.memory.take(idx), self.delay_steps[idx], self.past_commands[idx])
 
+    def assign(self, idx, other: "Episodes") -> None:
+        """Rows idx replaced by other's rows, in place: for the owner of episodes that no one else
+        holds (those a step just returned); put() is the copying form."""
+        self.state[idx], self.memory.packed[idx] = other.state, other.memory.packed
+        self.delay_steps[idx], self.past_commands[idx] = other.delay_steps, other.past_commands
+
     def put(self, idx, other: "Episodes") -> "Episodes":
         state, delay, past = self.state.copy(), self.delay_steps.copy(), self.past_commands.copy()
         state[idx], delay[idx], past[idx] = other.state, other.delay_steps, other.past_commands
@@ -143,16 +149,17 @@ def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResul
     if a.shape != (n, ctl.ACTION_SIZE):
         raise ValueError(f"actions must have shape ({n}, {ctl.ACTION_SIZE}), got {a.shape}")
     state, past, packed = episodes.state.copy(), episodes.past_commands.copy(), episodes.memory.packed.copy()
+    delay = episodes.delay_steps.copy()  # every array of the new episodes is their own (see assign)
     obs = np.empty((n, core.O.SIZE))
     reward = np.empty(n)
     flags = np.zeros((n, kernels.F_SIZE))
-    rows = (state, past, episodes.delay_steps, packed, a, obs, reward, flags)
+    rows = (state, past, delay, packed, a, obs, reward, flags)
     shared = (spec.control_id, spec.params.kernel_array, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array)
     if not all(dynamics.run_in_blocks(kernels.control_step, n, PARALLEL_MIN_ENVS, rows, shared)):
         raise ValueError("actions must be finite (got NaN or inf)")
     crashed, out = flags[:, kernels.F_CRASHED] > 0.5, flags[:, kernels.F_OUT] > 0.5
     return StepResult(
-        episodes=Episodes(state, core.Memory(packed), episodes.delay_steps, past),
+        episodes=Episodes(state, core.Memory(packed), delay, past),
         obs=obs,
         reward=reward,
         terminated=crashed | out,
