@@ -17,6 +17,10 @@ CASES = [
     ("arsquad.tasks.rollout", ["arsquad.envs", "arsquad.ars", "arsquad.viz", "rerun", "matplotlib", "pymavlink"]),
     ("arsquad.envs.vector", ["arsquad.ars", "arsquad.viz", "rerun", "matplotlib", "pymavlink"]),
     ("arsquad.cli", ["arsquad.viz", "rerun", "matplotlib", "pymavlink", "arsquad.envs", "numba"]),
+    # Ray is an optional extra: the trainer and the sweep never load it, nor does the Ray module until used
+    ("arsquad.ars.trainer", ["ray"]),
+    ("arsquad.ars.sweep", ["ray"]),
+    ("arsquad.ars.ray_backend", ["ray"]),
     # bridge: sim, tasks and the policy module only; never the envs, the trainer or viz
     ("bridge.pilot.pilot", ["arsquad.envs", "arsquad.ars.trainer", "arsquad.ars.backend", "arsquad.viz", "rerun", "matplotlib"]),
     ("bridge.autopilot.server", ["arsquad.envs", "arsquad.ars", "arsquad.viz", "rerun", "matplotlib"]),
