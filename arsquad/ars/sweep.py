@@ -13,12 +13,15 @@ Output folder:
   summary.csv  one row per grid point (also summary.md): success fraction, median and quartiles
                of iterations, env steps and wall time to success (over the runs that succeeded)
   runs/<label>-seed<seed>/   each run's folder (as `arsquad train` writes it)
-The tables are rewritten after every finished run, so an interrupted sweep keeps what it has.
+The tables are rewritten after every finished run, so an interrupted sweep keeps what it has;
+`--resume` runs only what is missing (an unfinished run continues from its checkpoint).
+`--backend ray` runs each run as a Ray task instead (arsquad.ars.ray_sweep, docs/ray.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
 import io
@@ -148,10 +151,13 @@ class Job:
 
 
 def run_job(job: Job) -> dict:
-    """Train one run to its success target (or iteration cap); its row of runs.csv."""
+    """Train one run to its success target (or iteration cap); its row of runs.csv. A run
+    folder left by an interrupted sweep continues from its checkpoint (the same result)."""
     from arsquad.ars.trainer import Trainer
 
-    result = Trainer.create(job.cfg, job.run_dir).run(until_success=True)
+    started = (job.run_dir / "config.yaml").exists()
+    trainer = Trainer.resume(job.run_dir) if started else Trainer.create(job.cfg, job.run_dir)
+    result = trainer.run(until_success=True)
     ev = result.eval_summary
     return {
         "label": job.label,
@@ -271,6 +277,18 @@ def write_tables(out: Path, rows: list[dict], points: Sequence[Point], base: Tra
     return summary
 
 
+def _finished_rows(out: Path, info: dict) -> list[dict]:
+    """The rows of runs.csv of a sweep to resume, which must be of the same config, seeds and grid."""
+    try:
+        recorded = json.loads((out / "sweep.json").read_text())
+    except (OSError, ValueError):
+        raise SweepError(f"{out}: no sweep to resume (no readable sweep.json)") from None
+    for key in ("config", "seeds", "points"):
+        if recorded.get(key) != info[key]:
+            raise SweepError(f"{out}: --resume with another {key} than the sweep recorded there")
+    return read_runs(out) if (out / "runs.csv").exists() else []
+
+
 def machine() -> dict:
     return {
         "platform": platform.platform(),
@@ -311,6 +329,30 @@ class SweepResult:
     wall_s: float
 
 
+# runs the jobs, calling back with each run's row as it finishes: run_on_pool, or ray_sweep's
+Runner = Callable[[list[Job], Callable[[dict], None]], None]
+
+
+def run_on_pool(workers: int) -> Runner:
+    """The local runner: `workers` single-threaded processes of this machine."""
+
+    def run(jobs: list[Job], on_row: Callable[[dict], None]) -> None:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_single_threaded)
+        with _WorkerEnvironment(), pool:
+            pending = {pool.submit(run_job, job) for job in jobs}
+            try:
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        on_row(fut.result())
+            except BaseException:
+                for fut in pending:
+                    fut.cancel()
+                raise
+
+    return run
+
+
 def sweep(
     base: TrainConfig,
     seeds: Sequence[int],
@@ -319,14 +361,15 @@ def sweep(
     workers: int = 2,
     meta: dict | None = None,
     progress: Callable[[dict], None] | None = None,
+    resume: bool = False,
+    runner: Runner | None = None,
 ) -> SweepResult:
-    """Train every (point, seed) pair on `workers` processes; write the tables into `out`."""
+    """Train every (point, seed) pair on `workers` processes (or with `runner`); write the
+    tables into `out`. resume: keep the finished runs of an interrupted sweep of the same
+    config, seeds and grid in `out`, and run the rest."""
     out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise SweepError(f"{out}: output folder exists and is not empty (give another --out)")
     if workers < 1:
         raise SweepError(f"--workers {workers}: need at least 1")
-    (out / "runs").mkdir(parents=True, exist_ok=True)
     jobs = [
         Job(dataclasses.replace(p.apply(base), seed=s), p.label, out / "runs" / f"{p.label}-seed{s}")
         for p in points
@@ -341,26 +384,24 @@ def sweep(
         "machine": machine(),
         "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
+    rows = _finished_rows(out, info) if resume else []
+    if not resume and out.exists() and any(out.iterdir()):
+        raise SweepError(f"{out}: output folder exists and is not empty (give another --out, or --resume it)")
+    finished = {(r["label"], r["seed"]) for r in rows}
+    jobs = [j for j in jobs if (j.label, j.cfg.seed) not in finished]
+    (out / "runs").mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "sweep.json", json.dumps(info, indent=2) + "\n")
-    rows: list[dict] = []
     summary = write_tables(out, rows, points, base)
     t0 = time.perf_counter()
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_single_threaded)
-    with _WorkerEnvironment(), pool:
-        pending = {pool.submit(run_job, job) for job in jobs}
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    row = fut.result()
-                    rows.append(row)
-                    if progress is not None:
-                        progress(row)
-                summary = write_tables(out, rows, points, base)
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
+
+    def on_row(row: dict) -> None:
+        nonlocal summary
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+        summary = write_tables(out, rows, points, base)
+
+    (runner or run_on_pool(workers))(jobs, on_row)
     wall = time.perf_counter() - t0
     info["wall_s"] = round(wall, 2)
     info["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
@@ -388,7 +429,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rng-seed", type=int, default=0, help="seed of the generator that draws the training seeds (recorded)")
     p.add_argument("--grid", metavar="SPEC", help="hyperparameter grid, e.g. 'step_size=0.01,0.03;noise=0.02,0.05;n_directions=16,32;top_directions=8,16'; every combination runs with the same seeds")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/sweep-<config>)")
-    p.add_argument("--workers", type=int, default=2, help="worker processes, one run each (default 2: both cores)")
+    p.add_argument("--workers", type=int, default=2, help="runs at a time, one CPU each (default 2: both cores); with --backend ray, Ray tasks at a time (and the local cluster's CPUs)")
+    p.add_argument("--resume", action="store_true", help="continue the interrupted sweep in --out (same config, seeds and grid): run only what is missing")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="a process pool on this machine (default), or one Ray task per run (needs arsquad[ray])")
+    p.add_argument("--address", metavar="ADDR", help="with --backend ray: Ray's address (auto, ray://HOST:10001, HOST:PORT); none starts a local cluster of --workers CPUs")
     p.add_argument("--iterations", type=int, help="override the config's iteration cap")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -406,14 +450,24 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"skipping grid points with top_directions > n_directions: {', '.join(skipped)}", file=sys.stderr)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{base.name}"
     meta = {"seed_range": [low, high], "rng_seed": args.rng_seed, "grid": args.grid, "skipped": skipped}
+    if args.backend == "ray":
+        from arsquad.ars import ray_sweep
+
+        where = ray_sweep.session(args.address, args.workers)  # yields (runner, workers)
+    elif args.address is not None:
+        raise SweepError("--address goes with --backend ray")
+    else:
+        where = contextlib.nullcontext((None, args.workers))
     bar = None if args.quiet else SweepBar(len(points) * len(seeds))
     try:
-        result = sweep(base, seeds, out, points, args.workers, meta, bar)
+        with where as (runner, workers):
+            meta["backend"] = args.backend
+            result = sweep(base, seeds, out, points, workers, meta, bar, args.resume, runner)
     finally:
         if bar is not None:
             bar.close()
     print(markdown_table(result.summary, SUMMARY_COLUMNS), end="")
-    print(f"{len(result.rows)} runs in {result.wall_s:.1f} s on {args.workers} workers; tables in {out}")
+    print(f"{len(result.rows)} runs in {result.wall_s:.1f} s on {workers} workers ({args.backend}); tables in {out}")
     return 0
 
 
