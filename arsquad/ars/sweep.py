@@ -397,9 +397,9 @@ def sweep(
     def on_row(row: dict) -> None:
         nonlocal summary
         rows.append(row)
+        summary = write_tables(out, rows, points, base)  # first: an interrupt keeps this row
         if progress is not None:
             progress(row)
-        summary = write_tables(out, rows, points, base)
 
     (runner or run_on_pool(workers))(jobs, on_row)
     wall = time.perf_counter() - t0
