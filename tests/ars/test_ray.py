@@ -221,3 +221,62 @@ def test_shards_cover_the_directions_in_order_without_empty_ones():
         assert b[0][0] == 0 and b[-1][1] == n and all(hi > lo for lo, hi in b)
         assert all(b[i][1] == b[i + 1][0] for i in range(len(b) - 1))
         assert max(hi - lo for lo, hi in b) - min(hi - lo for lo, hi in b) <= 1
+
+
+# ---- sweeps ------------------------------------------------------------------------------------
+from arsquad.ars import ray_sweep  # noqa: E402
+from arsquad.ars import sweep as sw  # noqa: E402
+
+
+def sweep_config():
+    """4 iterations at most, evaluated every 2 (success at 0.25 on 4 episodes, so some runs stop
+    early and some do not)."""
+    cfg = small_config("V1-t", iterations=4)
+    return dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, success_target=0.25))
+
+
+def run_rows(out):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in sw.read_runs(out)]
+
+
+def test_a_sweep_on_ray_tasks_writes_the_local_pool_s_tables_and_run_folders(cluster, tmp_path):
+    seeds = [3, 11, 40]
+    sw.sweep(sweep_config(), seeds, tmp_path / "local", workers=1)
+    seen = []
+    sw.sweep(sweep_config(), seeds, tmp_path / "ray", workers=2, progress=seen.append, runner=ray_sweep.run_on_ray(2))
+    assert run_rows(tmp_path / "ray") == run_rows(tmp_path / "local")
+    assert len(seen) == 3  # a row as each run finished
+    for s in seeds:
+        a, b = tmp_path / "local" / "runs" / f"base-seed{s}", tmp_path / "ray" / "runs" / f"base-seed{s}"
+        assert sorted(ray_sweep.folder_files(a)) == sorted(ray_sweep.folder_files(b))
+        assert_runs_equal(a, b, rtol=0)
+
+
+def test_an_interrupted_ray_sweep_keeps_its_rows_and_resume_runs_only_the_rest(cluster, tmp_path):
+    seeds = [3, 11, 40, 77]
+    sw.sweep(sweep_config(), seeds, tmp_path / "full", workers=1)
+
+    def stop_after_first(row):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sw.sweep(sweep_config(), seeds, tmp_path / "cut", workers=1, progress=stop_after_first, runner=ray_sweep.run_on_ray(1))
+    kept = sw.read_runs(tmp_path / "cut")
+    assert len(kept) == 1
+    resumed = []
+    sw.sweep(sweep_config(), seeds, tmp_path / "cut", workers=2, progress=resumed.append, resume=True, runner=ray_sweep.run_on_ray(2))
+    assert sorted(r["seed"] for r in resumed) == sorted(set(seeds) - {kept[0]["seed"]})
+    assert run_rows(tmp_path / "cut") == run_rows(tmp_path / "full")
+    with pytest.raises(sw.SweepError, match="another seeds"):
+        sw.sweep(sweep_config(), [3, 11], tmp_path / "cut", resume=True, runner=ray_sweep.run_on_ray(2))
+
+
+def test_an_unfinished_run_folder_travels_to_its_task_and_continues_to_the_same_result(cluster, tmp_path):
+    cfg = dataclasses.replace(sweep_config(), seed=11)
+    Trainer.create(cfg, tmp_path / "full").run(until_success=True)
+    Trainer.create(cfg, tmp_path / "half").run(until_success=True, stop_after=2)
+    job = sw.Job(cfg, "base", tmp_path / "half")
+    row, files = ray.get(ray.remote(num_cpus=1)(ray_sweep.train_in_task).remote(job, ray_sweep.folder_files(job.run_dir)), timeout=120)
+    ray_sweep.write_files(job.run_dir, files)
+    assert_runs_equal(tmp_path / "full", tmp_path / "half", rtol=0)
+    assert row["iterations"] == int(read_log(tmp_path / "full")[-1]["iteration"])
