@@ -56,14 +56,15 @@ def _compare_infos(native: dict, reference: dict) -> None:
         )
 
 
-@pytest.mark.parametrize("control", ["motors", "ctbr"])
-def test_vector_env_equals_sync_vector_env_of_single_envs(control):
-    """Step by step, through crashes and NEXT_STEP autoresets, with seeds seed + i."""
+@pytest.mark.parametrize("control, delay_s", [("motors", (0.0, 0.0)), ("ctbr", (0.0, 0.0)), ("ctbr", (0.0, 0.05))])
+def test_vector_env_equals_sync_vector_env_of_single_envs(control, delay_s):
+    """Step by step, through crashes and NEXT_STEP autoresets, with seeds seed + i (and each
+    episode's action delay drawn by its own env)."""
     n = 5
     kwargs = dict(
         vehicle="x500", control=control, randomize_init=True, runtime_s=0.8,
         start_position_enu_m=(0, 0, 0.3), target_position_enu_m=(0, 0, 0.3),
-        init_randomization={"position_m": 0.1},
+        init_randomization={"position_m": 0.1}, action_delay_s=delay_s,
     )  # fmt: skip
     native = gym.make_vec("arsquad/Hover-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
     reference = SyncVectorEnv([lambda: QuadEnv(task="hover", **kwargs) for _ in range(n)])
