@@ -24,6 +24,8 @@ def add_parser(sub) -> None:
     p.add_argument("--max-tilt", type=float, default=60.0, help="tilt limit in degrees")
     p.add_argument("--max-speed", type=float, default=15.0, help="speed limit in m/s")
     p.add_argument("--geofence", type=float, default=50.0, help="half-width in m of the horizontal fence box")
+    p.add_argument("--heartbeat-wait", type=float, default=10.0, metavar="S",
+                   help="wait up to S s for the autopilot's first heartbeat (default 10)")
     p.add_argument("--yaw", choices=("auto", "policy", "hold"), default="auto",
                    help="policy: its yaw-rate action flies; hold: yaw rate 0 and the policy sees no heading error; "
                         "auto (default): hold on PX4 and ArduCopter, policy on arsquad sim (bridge/pilot/README.md)")
@@ -53,7 +55,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         max_tilt_deg=args.max_tilt, max_speed_m_s=args.max_speed, on_trip=args.on_trip,
     )  # fmt: skip
     config = PilotConfig(connect=args.connect or DEFAULT_CONNECT, duration_s=args.duration, limits=limits,
-                         land_after=not args.no_land, yaw=args.yaw)  # fmt: skip
+                         land_after=not args.no_land, yaw=args.yaw, heartbeat_wait_s=args.heartbeat_wait)  # fmt: skip
     log = (lambda text: print(text, file=sys.stderr)) if args.json else print
     live = None
     if args.connect_viewer:  # streamed while flying, in columns from a buffer (bridge of viz)
