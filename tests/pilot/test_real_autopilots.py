@@ -29,23 +29,12 @@ import pytest
 from arsquad.sim.vehicle import load_vehicle
 from bridge.sitl.px4_process import Px4Process
 from tests.pilot.sim_helpers import ROOT
+from tests.sitl.test_px4_real import _stop  # SIGTERM by pid, bounded waits, SIGKILL last
 from tests.real_autopilots import arducopter_binary, free_ardupilot_instance, free_px4_instance, px4_binary
 
 SPEED = 3  # the autopilots' speed-up (PX4 --speed / PX4_SIM_SPEED_FACTOR, ArduCopter --speedup)
 RMS_LIMIT_M = 0.25
 FLY_TIMEOUT_S = 240  # wall s for the whole flight: ArduCopter alone needs 41 s simulated to pre-arm
-
-
-def _stop(proc: subprocess.Popen) -> str:
-    """SIGTERM by pid, bounded waits, SIGKILL as the last resort; returns its output."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        out, _ = proc.communicate(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate(timeout=10)
-    return out or ""
 
 
 @contextlib.contextmanager
