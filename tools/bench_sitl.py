@@ -1,6 +1,6 @@
 """Real autopilots on arsquad's physics (`arsquad sitl ...`): lockstep speed and time to fly.
 
-    python tools/bench_sitl.py [--only ardupilot|px4] [--vehicle x500] [--instance 1] [--px4-instance 1]
+    python tools/bench_sitl.py [--only ardupilot|px4|policies] [--vehicle x500] [--instance 1] [--px4-instance 1]
 
 px4 (`bench_px4`): PX4 SITL over simulator_mavlink, lockstep at 250 Hz (4 ms steps).
   1. The simulator alone: `Px4Sim` in a loop (sensor model, HIL_SENSOR/HIL_GPS/HIL_STATE_QUATERNION
@@ -26,6 +26,10 @@ frames per simulated second.
      every reply, so a speedup above what the loop sustains only runs it flat out), and wall time
      from start to armed and to 10 m, and the CPU each process used (share of one core) over
      that time: which side limits the loop. Target: at least 5x real time.
+policies (`bench_policies`): the hover RMS of each shipped ctbr policy on each autopilot: the four
+flights of tests/pilot/real_flights.py (PX4 on arsquad's x500, PX4 SIH, ArduCopter on arsquad's
+x500, ArduCopter's quad), each `arsquad fly` for 10 s at its case's speed-up; printed per flight:
+RMS and largest position error (m), the end of the flight, thrust scale and steps.
 Figures taken while other work runs on the machine are noisy; say so when quoting them.
 """
 
@@ -263,9 +267,33 @@ def bench_px4(vehicle: str = "x500", instance: int = 1, binary: Path | None = No
     return {"simulator_steps_per_s": sps, "lockstep": lock, "flight": flight}
 
 
+def bench_policies(cases: list[str] | None = None) -> list[dict]:
+    """Hover RMS of each shipped ctbr policy on each autopilot (tests/pilot/real_flights.py)."""
+    import tempfile
+
+    from tests.pilot.real_flights import CASES, fly_case
+
+    rows = []
+    print(f"{'autopilot':<16} {'policy':<28} {'speed':>5} {'RMS m':>7} {'max m':>7} {'steps':>5}  end")
+    for name in cases or list(CASES):
+        case = CASES[name]
+        with tempfile.TemporaryDirectory(prefix=f"arsquad-bench-{name}-") as folder:
+            try:
+                s = fly_case(case, Path(folder))
+            except KeyboardInterrupt:
+                raise
+            except BaseException as exc:  # a missing binary skips (pytest's Skipped), a failed flight says why
+                print(f"{name:<16} {case.policy:<28} {case.speed:>5g}  not flown: {str(exc).splitlines()[0][:80]}")
+                continue
+        rows.append(dict(case=name, **{k: v for k, v in s.items() if k != "log"}))
+        print(f"{name:<16} {case.policy:<28} {case.speed:>5g} {s['rms_position_error_m']:>7.3f} "
+              f"{s['max_position_error_m']:>7.3f} {s['steps']:>5}  {s['end_reason']} (thrust x{s['thrust_scale']:.3f})", flush=True)  # fmt: skip
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", choices=["ardupilot", "px4"], help="run one autopilot's benchmark")
+    parser.add_argument("--only", choices=["ardupilot", "px4", "policies"], help="run one part of the benchmark")
     parser.add_argument("--vehicle", default="x500")
     parser.add_argument("--instance", type=int, default=1, help="ArduCopter instance (-I N)")
     parser.add_argument("--speedup", type=float, action="append", help="ArduCopter --speedup (repeatable)")
@@ -275,6 +303,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_px4(args.vehicle, args.px4_instance)
     if args.only in (None, "ardupilot"):
         bench_ardupilot(args.vehicle, args.instance, tuple(args.speedup or (5, 10, 20, 100)))
+    if args.only in (None, "policies"):
+        bench_policies()
     return 0
 
 
