@@ -152,19 +152,29 @@ class Link:
                 continue
             chunks = _pack_datagrams(bufs) if s.type == socket.SOCK_DGRAM else [b"".join(bufs)]
             for chunk in chunks:
-                try:
-                    if s.type == socket.SOCK_DGRAM:
-                        s.sendto(chunk, addr)
-                    else:
-                        s.sendall(chunk)
-                except BlockingIOError:
-                    self.send_errors += 1  # a full buffer drops the messages, as a radio would
-                except OSError as exc:
-                    self.send_errors += 1
-                    if s.type != socket.SOCK_DGRAM:
-                        self._drop_tcp(addr, exc)
-                        break
+                if not self._write(addr, chunk):
+                    break
             self.sent += len(bufs)
+
+    def _write(self, addr, chunk: bytes) -> bool:
+        """One datagram (UDP) or stream chunk (TCP) to `addr`; False once its TCP connection is
+        gone. (bridge.link_emulation.EmulatedLink holds chunks here.)"""
+        s = self._peers.get(addr)
+        if s is None:
+            return False
+        try:
+            if s.type == socket.SOCK_DGRAM:
+                s.sendto(chunk, addr)
+            else:
+                s.sendall(chunk)
+        except BlockingIOError:
+            self.send_errors += 1  # a full buffer drops the messages, as a radio would
+        except OSError as exc:
+            self.send_errors += 1
+            if s.type != socket.SOCK_DGRAM:
+                self._drop_tcp(addr, exc)
+                return False
+        return True
 
     def _drop_tcp(self, addr, reason) -> None:
         s = self._peers.pop(addr, None)
@@ -211,8 +221,14 @@ class Link:
                 self._peers[addr] = sock
             else:  # most recent last: the least recently heard peer is dropped first
                 self._peers[addr] = self._peers.pop(addr)
-            out.extend((m, addr) for m in decode_datagram(data))
+            out.extend(self._received(data, addr))
         return out
+
+    def _received(self, data: bytes, addr) -> list:
+        """(message, peer) pairs of one datagram or TCP chunk from `addr` (bridge.link_emulation
+        holds them here)."""
+        parser = self._parsers.get(addr)  # TCP connections have one; a datagram is parsed alone
+        return [(m, addr) for m in (decode_datagram(data) if parser is None else _parse(parser, data))]
 
     def _forget_oldest_udp_peer(self) -> None:
         fixed = self._resolve(self.endpoint.host, self.endpoint.port) if self.endpoint.kind == "udpout" else None
@@ -235,7 +251,7 @@ class Link:
         if not data:
             self._drop_tcp(addr, "closed by peer")
             return []
-        return [(m, addr) for m in _parse(self._parsers[addr], data)]
+        return self._received(data, addr)
 
 
 def _pack_datagrams(bufs: list[bytes]) -> list[bytes]:

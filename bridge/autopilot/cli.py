@@ -3,6 +3,7 @@
     arsquad sim [--vehicle x500] [--mavlink URL ...] [--sysid 1] [--count N] [--speed 1.0]
                 [--lockstep] [--control-period 0.02] [--home-lat .. --home-lon .. --home-alt ..]
                 [--start-task hover] [--mode AUTO.LOITER] [--param NAME=VALUE ...] [--duration S]
+                [--link-loss P --link-delay-ms D --link-jitter-ms J --link-seed S]
 
 Also `python -m bridge.autopilot.cli ...` (the same options). It prints one line per vehicle once its
 links are open, runs until interrupted (SIGINT, SIGTERM) or for --duration seconds, then prints
@@ -53,6 +54,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", default="AUTO.LOITER", help="flight mode at start (default AUTO.LOITER, PX4's Hold)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter at start, repeatable")
     p.add_argument("--duration", type=float, help="exit after this many wall-clock seconds")
+    p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
+                   help="emulated link: each datagram lost with probability P, each way, on every link (default 0)")
+    p.add_argument("--link-delay-ms", type=float, default=0.0, metavar="D", help="emulated link: one-way delay (ms, wall time)")
+    p.add_argument("--link-jitter-ms", type=float, default=0.0, metavar="J",
+                   help="emulated link: delay uniform in D +- J ms (reorders datagrams only as the jitter makes it)")
+    p.add_argument("--link-seed", type=int, default=0, metavar="S", help="seed of the emulated link's draws (default 0)")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
 
@@ -98,6 +105,12 @@ def build_vehicles(args: argparse.Namespace):
             raise _Usage(f"--param {item!r}: expected NAME=NUMBER") from None
         if not sep:
             raise _Usage(f"--param {item!r}: expected NAME=NUMBER")
+    from bridge.link_emulation import LinkSettings
+
+    try:
+        link = LinkSettings(args.link_loss, args.link_delay_ms / 1e3, args.link_jitter_ms / 1e3, args.link_seed)
+    except ValueError as exc:
+        raise _Usage(str(exc)) from None
     runners = []
     for i in range(args.count):
         try:
@@ -115,7 +128,7 @@ def build_vehicles(args: argparse.Namespace):
             endpoints = vehicle_endpoints(args.mavlink, i)
         except ValueError as exc:
             raise _Usage(str(exc)) from None
-        runners.append(VehicleRunner(v, endpoints))
+        runners.append(VehicleRunner(v, endpoints, link))
     return runners
 
 
@@ -142,8 +155,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
             v = r.vehicle
             clock = "lockstep" if v.params["SIM_LOCKSTEP"] else f"real time x{v.speed_factor:g}"
             links = ", ".join(link.endpoint.url for link in r.links)
+            emulated = f", {v.link_settings.describe()}" if v.link_settings is not None else ""
             print(f"arsquad sim: sysid {v.sysid} {v.config.vehicle.name} on {links} ({clock}, "
-                  f"control period {v.control_period_s:g} s)", flush=True)  # fmt: skip
+                  f"control period {v.control_period_s:g} s{emulated})", flush=True)  # fmt: skip
         server.run(args.duration)
     except KeyboardInterrupt:
         pass

@@ -22,6 +22,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+from bridge.link_emulation import EmulatedLink, LinkSettings
 from bridge.links import Endpoint, Link
 from bridge.autopilot.vehicle import COMPONENT_ID, Vehicle
 
@@ -43,11 +44,18 @@ class _Clock:
 
 
 class VehicleRunner:
-    """A vehicle, its links and its clock."""
+    """A vehicle, its links and its clock. With `link` settings that impair anything, every link
+    is an EmulatedLink (bridge.link_emulation), counted in `vehicle.link_emulation`."""
 
-    def __init__(self, vehicle: Vehicle, endpoints: list[Endpoint]) -> None:
+    def __init__(self, vehicle: Vehicle, endpoints: list[Endpoint], link: LinkSettings | None = None) -> None:
         self.vehicle = vehicle
-        self.links = [Link(e, vehicle.sysid, COMPONENT_ID) for e in endpoints]
+        if link is not None and link.active:
+            vehicle.link_settings = link
+            self.links = [EmulatedLink(e, vehicle.sysid, COMPONENT_ID, link, i, vehicle.link_emulation)
+                          for i, e in enumerate(endpoints)]  # fmt: skip
+        else:
+            self.links = [Link(e, vehicle.sysid, COMPONENT_ID) for e in endpoints]
+        self.emulated = [(i, link) for i, link in enumerate(self.links) if isinstance(link, EmulatedLink)]
         self.clock = _Clock()
         self.lag_reported = False
         self.ticks = 0
@@ -75,6 +83,17 @@ class VehicleRunner:
                 self.links[link_index].send(msg, address)
         for link in self.links:
             link.flush()
+
+    def release(self, now_s: float) -> float:
+        """Emulated links: send what is due, hand the vehicle what has arrived by `now_s`; returns
+        when the next held datagram is due (inf without emulation)."""
+        if not self.emulated:
+            return math.inf
+        for i, link in self.emulated:
+            for msg, address in link.pump(now_s):
+                self.vehicle.handle(msg, (i, address), now_s)
+                self.flush()
+        return min(link.next_due_s() for _, link in self.emulated)
 
     def service(self, now_s: float) -> float:
         """Step the vehicle up to wall time `now_s`; returns the wall time of its next step."""
@@ -159,7 +178,7 @@ class Server:
             t0 = time.monotonic()
             if t0 >= t_end:
                 break
-            next_due = min((r.service(t0) for r in self.runners), default=math.inf)
+            next_due = min((min(r.release(t0), r.service(t0)) for r in self.runners), default=math.inf)
             owners = self._sockets()
             t1 = time.monotonic()
             timeout = min(max(next_due - t1, 0.0), MAX_WAIT_S, max(t_end - t1, 0.0))

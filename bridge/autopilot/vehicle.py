@@ -96,6 +96,9 @@ class Vehicle:
         self.outbox: list[tuple[Any, Peer]] = []
         self.bad_input: collections.Counter[str] = collections.Counter()
         self.ignored: collections.Counter[str] = collections.Counter()
+        # datagrams the link emulation (bridge.link_emulation, `--link-*`) dropped and delayed, each way
+        self.link_emulation: collections.Counter[str] = collections.Counter()
+        self.link_settings = None  # its LinkSettings, when the server emulates a bad link
         self.load_permille = 0
         # simulated time and physics
         self.step_count = 0
@@ -331,9 +334,15 @@ class Vehicle:
     def summary(self) -> str:
         """One line on what was dropped, for the log at exit."""
         if not self.bad_input:
-            return f"sysid {self.sysid}: no bad input"
-        counts = ", ".join(f"{k} {v}" for k, v in sorted(self.bad_input.items()))
-        return f"sysid {self.sysid}: bad input dropped: {counts}"
+            line = f"sysid {self.sysid}: no bad input"
+        else:
+            counts = ", ".join(f"{k} {v}" for k, v in sorted(self.bad_input.items()))
+            line = f"sysid {self.sysid}: bad input dropped: {counts}"
+        if self.link_settings is not None:
+            e = self.link_emulation
+            line += (f"; {self.link_settings.describe()}: sent {e['sent_dropped']} dropped, {e['sent_delayed']} delayed; "
+                     f"received {e['received_dropped']} dropped, {e['received_delayed']} delayed")  # fmt: skip
+        return line
 
 
 def _bad_data_kind(msg) -> str:
