@@ -10,7 +10,8 @@ hover plus small noise, so episodes run their full length (with autoresets).
 --peer l2f (the optional extra `bench`: pip install -e ".[bench]") also times l2f's vector full
 loop (step, reward, termination, observation, resets of the ended environments) with its RK4 at
 dt = 10 ms, at the same batch sizes in the same run, and prints arsquad's simulated seconds per
-wall second as a multiple of l2f's.
+wall second as a multiple of l2f's. Both use the same number of threads: NUMBA_NUM_THREADS if
+set (also given to l2f as OMP_NUM_THREADS), else the machine's cores.
 """
 
 from __future__ import annotations
@@ -70,7 +71,13 @@ def bench_l2f(batch: int, args) -> dict:
     """l2f's vector environment, its full loop per step: step, reward, terminated, observe, and
     new initial states for the environments that ended (terminated or at the step limit)."""
     import json
+    import os
 
+    from arsquad.sim.dynamics import thread_count
+
+    # as many OpenMP threads as arsquad uses (NUMBA_NUM_THREADS, else the cores): set before l2f
+    # loads its OpenMP runtime; on a busy machine idle OpenMP threads spin and cost l2f dearly
+    os.environ.setdefault("OMP_NUM_THREADS", str(thread_count()))
     import l2f
 
     if batch not in l2f.vector_selector:
