@@ -14,7 +14,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from arsquad.envs.spec import action_space, make_spec, observation_space, to_space
+from arsquad.sim.layout import S
 from arsquad.tasks import core, episode
+
+RESETS_AHEAD = 32  # starts an env makes at once (see QuadVectorEnv._restart)
 
 
 class QuadVectorEnv(VectorEnv):
@@ -40,17 +43,27 @@ class QuadVectorEnv(VectorEnv):
         self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         self._episodes: episode.Episodes | None = None
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._ahead: list[tuple[episode.Episodes, np.ndarray, int] | None] = [None] * self.num_envs
 
     @property
     def hover_action(self) -> np.ndarray:
         """(num_envs, 4) actions that hold level vehicles at rest."""
         return np.tile(self.spec_.hover_action.astype(np.float32), (self.num_envs, 1))
 
-    def _reset_envs(self, idx: np.ndarray) -> episode.Episodes:
-        """Fresh episodes for the envs in idx, each drawing from its own generator."""
-        task = self.spec_.task
-        noise = np.concatenate([core.sample_init_noise(task, self._rngs[i], 1) for i in idx])
-        return episode.start_from_noise(self.spec_, noise)[0]
+    def _restart(self, episodes: episode.Episodes, obs: np.ndarray, idx: np.ndarray) -> None:
+        """Fresh episodes for the envs in idx, written into episodes and obs in place. Each env
+        draws from its own generator; its starts are made RESETS_AHEAD at a time (the very draws
+        that one reset after another would take, in one vectorised call)."""
+        for i in idx:
+            ahead = self._ahead[i]
+            if ahead is None or ahead[2] == ahead[0].n:
+                noise = core.sample_init_noise(self.spec_.task, self._rngs[i], RESETS_AHEAD)
+                fresh, fresh_obs = episode.start_from_noise(self.spec_, noise)
+                ahead = (fresh, fresh_obs, 0)
+            fresh, fresh_obs, row = ahead
+            episodes.assign([i], fresh.take([row]))
+            obs[i] = fresh_obs[row]
+            self._ahead[i] = (fresh, fresh_obs, row + 1)
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         if seed is None:
@@ -61,13 +74,13 @@ class QuadVectorEnv(VectorEnv):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} envs")
-        self._rngs = [
-            seeding.np_random(s)[0] if (s is not None or self._episodes is None) else rng
-            for s, rng in zip(seeds, self._rngs)
-        ]
-        self._episodes = self._reset_envs(np.arange(self.num_envs))
+        fresh_rng = [s is not None or self._episodes is None for s in seeds]
+        self._rngs = [seeding.np_random(s)[0] if new else rng for s, new, rng in zip(seeds, fresh_rng, self._rngs)]
+        self._ahead = [None if new else ahead for new, ahead in zip(fresh_rng, self._ahead)]
+        everyone = np.arange(self.num_envs)
+        self._episodes, obs = episode.start(self.spec_, np.zeros((self.num_envs, S.SIZE)))  # overwritten:
+        self._restart(self._episodes, obs, everyone)
         self._autoreset[:] = False
-        obs = core.observation(self.spec_.task, self._episodes.state)
         return to_space(obs, self.single_observation_space), self._infos(None, np.zeros(self.num_envs, dtype=bool))
 
     def step(self, actions):
@@ -82,10 +95,7 @@ class QuadVectorEnv(VectorEnv):
             # NEXT_STEP autoreset: envs that ended on the previous step start over, ignoring
             # this step's action, with reward 0 and no termination
             idx = np.flatnonzero(was_reset)
-            fresh = self._reset_envs(idx)
-            episodes.assign(idx, fresh)  # the step's episodes are new arrays, ours alone
-            obs = obs.copy()
-            obs[idx] = core.observation(self.spec_.task, fresh.state)
+            self._restart(episodes, obs, idx)  # the step's episodes and obs are new arrays, ours alone
             reward = reward.copy()
             reward[idx], terminated[idx], truncated[idx] = 0.0, False, False
         self._episodes = episodes

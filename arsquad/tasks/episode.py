@@ -157,16 +157,17 @@ def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResul
     shared = (spec.control_id, spec.params.kernel_array, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array)
     if not all(dynamics.run_in_blocks(kernels.control_step, n, PARALLEL_MIN_ENVS, rows, shared)):
         raise ValueError("actions must be finite (got NaN or inf)")
-    crashed, out = flags[:, kernels.F_CRASHED] > 0.5, flags[:, kernels.F_OUT] > 0.5
+    is_set = flags > 0.5
+    crashed, out = is_set[:, kernels.F_CRASHED], is_set[:, kernels.F_OUT]
     return StepResult(
         episodes=Episodes(state, core.Memory(packed), delay, past),
         obs=obs,
         reward=reward,
         terminated=crashed | out,
-        truncated=flags[:, kernels.F_TRUNCATED] > 0.5,
+        truncated=is_set[:, kernels.F_TRUNCATED],
         crashed=crashed,
         out_of_bounds=out,
-        success=flags[:, kernels.F_SUCCESS] > 0.5,
+        success=is_set[:, kernels.F_SUCCESS],
     )
 
 
