@@ -4,7 +4,7 @@ Run by tools/setup.sh after installing, so that the first `arsquad train` or `ar
 compiled code instead of compiling it (about 30 s of CPU on a 2-core machine). Every kernel is
 compiled through the very calls the library makes (both control levels, with and without an
 action delay, single thread and split), so the cached signatures are the ones used later.
-`--check` only says whether the cache matches the sources, numba and this CPU
+`--check` only says whether the warm-up already ran for these sources, this numba and this CPU
 (arsquad.sim.kernel_cache); a cache that does not match is rebuilt, not loaded.
 """
 
@@ -58,12 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     from arsquad.sim import kernel_cache
 
     if args.check:
-        current = kernel_cache.is_current()
-        print("numba cache current" if current else "numba cache missing or stale")
-        return 0 if current else 1
+        ready = kernel_cache.is_warm()
+        print("numba cache warm and current" if ready else "numba cache missing, incomplete or stale")
+        return 0 if ready else 1
     t0 = time.perf_counter()
     kernel_cache.guard()
     warm()
+    kernel_cache.mark_warm()
     print(f"arsquad: numba kernels compiled and cached in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return 0
 

@@ -22,7 +22,8 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent.parent
 # every module holding numba kernels (compiled with cache=True)
 KERNEL_MODULES = ("sim/dynamics.py", "sim/control.py", "tasks/kernels.py", "ars/fused.py", "envs/spec.py")
-STAMP_NAME = "arsquad-kernels.stamp"
+STAMP_NAME = "arsquad-kernels.stamp"  # the fingerprint the cached entries were built for
+WARM_NAME = "arsquad-kernels.warm"  # written by the warm-up once every kernel is in the cache
 _checked = False
 
 
@@ -66,16 +67,41 @@ def _stamp_path() -> Path:
 
 
 def is_current() -> bool:
+    """The cache's entries were built for these sources, this numba and this CPU."""
     try:
         return _stamp_path().read_text() == fingerprint()
     except OSError:
         return False
 
 
+def is_warm() -> bool:
+    """The warm-up compiled every kernel for the current fingerprint (a process that used only
+    some kernels leaves the cache current but not warm)."""
+    try:
+        return is_current() and _stamp_path().with_name(WARM_NAME).read_text() == fingerprint()
+    except OSError:
+        return False
+
+
+def mark_warm() -> None:
+    _write_atomic(_stamp_path().with_name(WARM_NAME), fingerprint())
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def clear() -> int:
     """Remove the cached entries of every kernel module; returns how many files went."""
     stems = {Path(rel).stem for rel in KERNEL_MODULES}
     removed = 0
+    try:
+        _stamp_path().with_name(WARM_NAME).unlink()
+    except OSError:
+        pass
     for d in cache_dirs():
         if not d.is_dir():
             continue
@@ -102,9 +128,6 @@ def guard() -> None:
         if stamp.is_file() and stamp.read_text() == want:
             return
         clear()
-        stamp.parent.mkdir(parents=True, exist_ok=True)
-        tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
-        tmp.write_text(want)
-        os.replace(tmp, stamp)
+        _write_atomic(stamp, want)
     except OSError:
         pass  # a read-only install: numba falls back to compiling in memory

@@ -12,7 +12,7 @@ from arsquad.sim import dynamics, kernel_cache
 from arsquad.sim.vehicle import load_vehicle
 v = load_vehicle("x500")
 s = dynamics.step(dynamics.hover_state(v, 3), np.full((3, 4), 0.6), v, "motors", n_steps=20)
-print(json.dumps({"state": s.tolist(), "current": kernel_cache.is_current()}))
+print(json.dumps({"state": s.tolist(), "current": kernel_cache.is_current(), "warm": kernel_cache.is_warm()}))
 """
 
 
@@ -26,6 +26,7 @@ def _run(cache_dir: Path) -> dict:
 def test_stale_or_foreign_cache_is_rebuilt_not_loaded(tmp_path):
     first = _run(tmp_path)
     assert first["current"]
+    assert not first["warm"], "a process that compiled one kernel is no warm-up: setup must still run it"
     cached = [f for f in tmp_path.rglob("*.nbc")]
     assert cached, "numba wrote no cache"
     # another machine's or another version's cache: a different stamp, unreadable entries
