@@ -119,13 +119,15 @@ def _derivative(xs, xr, p, ds, dr):
         t_i = k_thrust * w_r * w_r
         if advance:
             # Udacity propeller: C_T falls with the advance ratio J = V / (n D), V the axial
-            # inflow through this rotor (body z velocity plus the rotation's share at the hub)
-            n_rev_s = w_r / (2 * math.pi)
-            if n_rev_s > 1e-9:
-                inflow = vbz + (wx * ry - wy * rx)
-                j = max(inflow, 0.0) / (n_rev_s * prop_d)
-                ct = max(c0 + c1 * j + c2 * j * j, 0.0)
-                t_i *= ct / c0
+            # inflow through this rotor (body z velocity plus the rotation's share at the hub);
+            # without inflow J = 0 and C_T is the static c0, so the divisions are skipped
+            inflow = vbz + (wx * ry - wy * rx)
+            if inflow > 0.0:
+                n_rev_s = w_r / (2 * math.pi)
+                if n_rev_s > 1e-9:
+                    j = inflow / (n_rev_s * prop_d)
+                    ct = max(c0 + c1 * j + c2 * j * j, 0.0)
+                    t_i *= ct / c0
         thrust += t_i
         tau_x += ry * t_i
         tau_y -= rx * t_i
