@@ -26,6 +26,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from bridge import signing
 from bridge.endpoints import (  # noqa: F401  (re-exported: one place to import links from)
     API_PORT,
     DEFAULT_ENDPOINTS,
@@ -50,11 +51,17 @@ class Link:
     """One endpoint of one vehicle: a socket (or a few, for tcpin), MAVLink 2 packing with this
     vehicle's ids and its own sequence numbers, and robust parsing.
 
-    Peers are addresses: a reply goes to the peer a message came from, a broadcast to all."""
+    Peers are addresses: a reply goes to the peer a message came from, a broadcast to all.
+    With `signing_key`, every frame it sends is signed (MAVLink 2 signing, `link_id`, timestamps
+    from the clock, monotonic); checking what arrives is the receiver's (bridge.signing)."""
 
-    def __init__(self, endpoint: Endpoint, sysid: int, compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1) -> None:
+    def __init__(self, endpoint: Endpoint, sysid: int, compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+                 signing_key: bytes | None = None, link_id: int = 0) -> None:  # fmt: skip
         self.endpoint = endpoint
         self._packer = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.signed = signing_key is not None
+        if self.signed:
+            signing.enable_outgoing(self._packer, signing_key, link_id)
         self._sock: socket.socket | None = None
         self._peers: dict = {}  # address -> socket to write to (UDP: the link's own socket)
         self._parsers: dict = {}  # stream parser per TCP connection
@@ -134,6 +141,8 @@ class Link:
     def send(self, msg, peer=None) -> None:
         """Pack `msg` (this link's next sequence number) for `peer`, or every peer; it goes out at
         the next flush(), together with the other frames queued for the same peer."""
+        if self.signed:
+            signing.advance_timestamp(self._packer)
         buf = msg.pack(self._packer)
         self._packer.seq = (self._packer.seq + 1) % 256
         if peer is None:

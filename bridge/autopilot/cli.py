@@ -3,7 +3,7 @@
     arsquad sim [--vehicle x500] [--mavlink URL ...] [--sysid 1] [--count N] [--speed 1.0]
                 [--lockstep] [--control-period 0.02] [--home-lat .. --home-lon .. --home-alt ..]
                 [--start-task hover] [--mode AUTO.LOITER] [--param NAME=VALUE ...] [--duration S]
-                [--link-loss P --link-delay-ms D --link-jitter-ms J --link-seed S]
+                [--link-loss P --link-delay-ms D --link-jitter-ms J --link-seed S] [--signing-key FILE]
 
 Also `python -m bridge.autopilot.cli ...` (the same options). It prints one line per vehicle once its
 links are open, runs until interrupted (SIGINT, SIGTERM) or for --duration seconds, then prints
@@ -59,6 +59,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-delay-ms", type=float, default=0.0, metavar="D", help="emulated link: one-way delay (ms, wall time)")
     p.add_argument("--link-jitter-ms", type=float, default=0.0, metavar="J",
                    help="emulated link: delay uniform in D +- J ms (reorders datagrams only as the jitter makes it)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: the 32-byte secret as 64 hex characters; sign everything sent, "
+                        "accept only correctly signed messages (RADIO_STATUS also unsigned)")
     p.add_argument("--link-seed", type=int, default=0, metavar="S", help="seed of the emulated link's draws (default 0)")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
@@ -111,6 +114,14 @@ def build_vehicles(args: argparse.Namespace):
         link = LinkSettings(args.link_loss, args.link_delay_ms / 1e3, args.link_jitter_ms / 1e3, args.link_seed)
     except ValueError as exc:
         raise _Usage(str(exc)) from None
+    key = None
+    if args.signing_key:
+        from bridge.signing import load_key
+
+        try:
+            key = load_key(args.signing_key)
+        except ValueError as exc:
+            raise _Usage(str(exc)) from None
     runners = []
     for i in range(args.count):
         try:
@@ -128,7 +139,7 @@ def build_vehicles(args: argparse.Namespace):
             endpoints = vehicle_endpoints(args.mavlink, i)
         except ValueError as exc:
             raise _Usage(str(exc)) from None
-        runners.append(VehicleRunner(v, endpoints, link))
+        runners.append(VehicleRunner(v, endpoints, link, key))
     return runners
 
 
@@ -156,6 +167,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             clock = "lockstep" if v.params["SIM_LOCKSTEP"] else f"real time x{v.speed_factor:g}"
             links = ", ".join(link.endpoint.url for link in r.links)
             emulated = f", {v.link_settings.describe()}" if v.link_settings is not None else ""
+            emulated += ", MAVLink 2 signing" if r.signature_check is not None else ""
             print(f"arsquad sim: sysid {v.sysid} {v.config.vehicle.name} on {links} ({clock}, "
                   f"control period {v.control_period_s:g} s{emulated})", flush=True)  # fmt: skip
         server.run(args.duration)

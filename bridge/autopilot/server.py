@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass
 
 from bridge.link_emulation import EmulatedLink, LinkSettings
+from bridge.signing import SignatureCheck
 from bridge.links import Endpoint, Link
 from bridge.autopilot.vehicle import COMPONENT_ID, Vehicle
 
@@ -45,16 +46,20 @@ class _Clock:
 
 class VehicleRunner:
     """A vehicle, its links and its clock. With `link` settings that impair anything, every link
-    is an EmulatedLink (bridge.link_emulation), counted in `vehicle.link_emulation`."""
+    is an EmulatedLink (bridge.link_emulation), counted in `vehicle.link_emulation`. With a
+    `signing_key` (MAVLink 2 signing, bridge.signing) each link signs what it sends (link id = its
+    index) and only correctly signed messages reach the vehicle; rejections count as bad input."""
 
-    def __init__(self, vehicle: Vehicle, endpoints: list[Endpoint], link: LinkSettings | None = None) -> None:
+    def __init__(self, vehicle: Vehicle, endpoints: list[Endpoint], link: LinkSettings | None = None,
+                 signing_key: bytes | None = None) -> None:  # fmt: skip
         self.vehicle = vehicle
+        self.signature_check = SignatureCheck(signing_key) if signing_key is not None else None
         if link is not None and link.active:
             vehicle.link_settings = link
-            self.links = [EmulatedLink(e, vehicle.sysid, COMPONENT_ID, link, i, vehicle.link_emulation)
-                          for i, e in enumerate(endpoints)]  # fmt: skip
+            self.links = [EmulatedLink(e, vehicle.sysid, COMPONENT_ID, link, i, vehicle.link_emulation,
+                                       signing_key=signing_key, link_id=i) for i, e in enumerate(endpoints)]  # fmt: skip
         else:
-            self.links = [Link(e, vehicle.sysid, COMPONENT_ID) for e in endpoints]
+            self.links = [Link(e, vehicle.sysid, COMPONENT_ID, signing_key, link_id=i) for i, e in enumerate(endpoints)]
         self.emulated = [(i, link) for i, link in enumerate(self.links) if isinstance(link, EmulatedLink)]
         self.clock = _Clock()
         self.lag_reported = False
@@ -91,9 +96,18 @@ class VehicleRunner:
             return math.inf
         for i, link in self.emulated:
             for msg, address in link.pump(now_s):
-                self.vehicle.handle(msg, (i, address), now_s)
-                self.flush()
+                self.receive(msg, (i, address), now_s)
         return min(link.next_due_s() for _, link in self.emulated)
+
+    def receive(self, msg, peer, wall_s: float) -> None:
+        """One message from link `peer[0]`: the signature check (if signing), the vehicle, replies out."""
+        if self.signature_check is not None and msg.get_type() != "BAD_DATA":
+            reason = self.signature_check.check_message(msg, peer[0])
+            if reason is not None:
+                self.vehicle.reject(reason, f"{msg.get_type()} from {msg.get_srcSystem()}:{msg.get_srcComponent()}")
+                return
+        self.vehicle.handle(msg, peer, wall_s)
+        self.flush()
 
     def service(self, now_s: float) -> float:
         """Step the vehicle up to wall time `now_s`; returns the wall time of its next step."""
@@ -191,8 +205,7 @@ class Server:
             for sock in readable:
                 r, link_index, link = owners[sock]
                 for msg, address in link.read(sock):
-                    r.vehicle.handle(msg, (link_index, address), t2)
-                    r.flush()
+                    r.receive(msg, (link_index, address), t2)
             busy_s += time.monotonic() - t2
             if t2 - window_start >= 1.0:  # SYS_STATUS.load: share of the wall time spent working
                 load = int(1000 * busy_s / (t2 - window_start))
