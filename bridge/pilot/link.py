@@ -68,12 +68,30 @@ class AutopilotLink:
         self.latest_at: dict[str, float] = {}
         self.arrivals: dict[str, int] = {}
         self.events: list = []
+        self.signing_key: bytes | None = None  # MAVLink 2 signing (`fly --signing-key`), set before open()
+        self._signing = None
 
     def open(self) -> None:
         url = pymavlink_url(self.connect)
         self.conn = mavutil.mavlink_connection(url, source_system=PILOT_SYSID, source_component=PILOT_COMPID,
                                                dialect="ardupilotmega", autoreconnect=True)  # fmt: skip
         self.conn.mav.srcSystem, self.conn.mav.srcComponent = PILOT_SYSID, PILOT_COMPID
+        if self.signing_key is not None:  # sign all we send; pymavlink checks all we get, none unsigned
+            self.conn.setup_signing(self.signing_key, sign_outgoing=True, link_id=0,
+                                    allow_unsigned_callback=lambda mav, msg_id: False)  # fmt: skip
+            self._signing = self.conn.mav.signing  # its counters outlive the connection
+
+    def signing_problem(self) -> str | None:
+        """Why nothing got through signing, when that is why (for the error the flight ends with)."""
+        s = self._signing
+        if s is None or s.goodsig_count > 0:
+            return None
+        if s.badsig_count:
+            return (f"MAVLink 2 signing: {s.badsig_count} signed messages failed the check "
+                    "(a different key than --signing-key, or replayed)")  # fmt: skip
+        if s.reject_count:
+            return f"MAVLink 2 signing: {s.reject_count} unsigned messages refused (the autopilot does not sign)"
+        return None
 
     def close(self) -> None:
         if self.conn is not None:
