@@ -257,7 +257,7 @@ class RayBackend:
                 ray.cancel(ref, force=True)
             raise RayError(f"{what}: no result within {timeout_s:g} s (cluster busy, or too few CPUs?)") from None
         except ray.exceptions.RayActorError as exc:
-            raise RayError(f"{what}: a worker died {ACTOR_RESTARTS + 1} times ({str(exc).splitlines()[0]})") from None
+            raise RayError(f"{what}: a worker failed and was not replaced ({_first_line(exc)})") from None
 
     def describe(self) -> dict:
         """What the run folder records of this backend."""
