@@ -4,6 +4,7 @@ killed mid-iteration, the CLI, and the one-line errors (Ray missing, a cluster o
 
 import csv
 import dataclasses
+import json
 import os
 import signal
 import socket
@@ -107,6 +108,9 @@ def test_v2_run_on_ray_equals_the_local_run_to_1e_12_and_stops_at_the_same_itera
     on_ray = Trainer.create(cfg, tmp_path / "ray", ray_factory()).run(until_success=True)
     assert on_ray.iterations == local.iterations and on_ray.reached_target == local.reached_target
     assert_runs_equal(tmp_path / "local", tmp_path / "ray", rtol=1e-12)
+    # one worker: one shard, its statistics summed in the batch's order, so bit for bit
+    Trainer.create(cfg, tmp_path / "one", ray_factory(workers=1)).run(until_success=True)
+    assert_runs_equal(tmp_path / "local", tmp_path / "one", rtol=0)
 
 
 def test_a_run_resumed_on_the_other_backend_equals_the_uninterrupted_run(cluster, tmp_path):
@@ -280,3 +284,14 @@ def test_an_unfinished_run_folder_travels_to_its_task_and_continues_to_the_same_
     ray_sweep.write_files(job.run_dir, files)
     assert_runs_equal(tmp_path / "full", tmp_path / "half", rtol=0)
     assert row["iterations"] == int(read_log(tmp_path / "full")[-1]["iteration"])
+
+
+def test_cli_sweep_on_ray_by_address_writes_the_local_sweep_s_rows(cluster, tmp_path):
+    address = ray.get_runtime_context().gcs_address
+    common = ["sweep", "hover-udacity-motors", "--seeds", "2", "--iterations", "2", "--quiet"]
+    local, _ = run_cli([*common, "--out", str(tmp_path / "local")])
+    on_ray, _ = run_cli([*common, "--out", str(tmp_path / "ray"), "--backend", "ray", "--address", address])
+    assert local.returncode == 0, local.stderr
+    assert on_ray.returncode == 0, on_ray.stderr
+    assert run_rows(tmp_path / "ray") == run_rows(tmp_path / "local")
+    assert json.loads((tmp_path / "ray" / "sweep.json").read_text())["backend"] == "ray"
