@@ -35,6 +35,8 @@ def add_parser(sub) -> None:
     p.add_argument("--connect-viewer", metavar="URL", nargs="?", const="rerun+http://127.0.0.1:9876/proxy",
                    help="stream the recording to a running Rerun viewer")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: the 32-byte secret as 64 hex characters; sign all sent, accept only signed")
     p.set_defaults(func=cmd_fly)
 
 
@@ -46,6 +48,14 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from bridge.pilot.safety import SafetyLimits
 
     policy = load(args.policy)
+    key = None
+    if args.signing_key:
+        from bridge.signing import load_key
+
+        try:
+            key = load_key(args.signing_key)
+        except ValueError as exc:
+            raise FlyError(str(exc)) from None
     if args.duration <= 0:
         raise FlyError("--duration must be > 0")
     spec = policy_spec(policy, vehicle=args.vehicle, duration_s=args.duration)
@@ -68,10 +78,12 @@ def cmd_fly(args: argparse.Namespace) -> int:
         live = LiveStream(rec, spec.params, policy.control, spec.task.target_position_enu_m)
     pilot = Pilot(policy, spec.params, spec.task, config, log=log,
                   on_step=live.add if live else None, on_event=live.event if live else None)  # fmt: skip
+    pilot.link.signing_key = key
     try:
         result = pilot.fly()
     except PilotError as exc:
-        raise FlyError(str(exc)) from None
+        why = pilot.link.signing_problem()
+        raise FlyError(f"{exc}; {why}" if why else str(exc)) from None
     finally:
         if live is not None:
             live.close()
