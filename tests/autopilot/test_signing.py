@@ -232,3 +232,41 @@ def test_mavproxy_signing_module_reads_parameters(tmp_path):
         # (MAVProxy itself still shows the vehicle: its allow_unsigned setting takes any frame in)
     counts = _counts(p.output)
     assert counts.get("signing_bad_signature", 0) >= 3, p.output  # the wrong key's heartbeats and requests
+
+
+# ---- arsquad fly with the key -------------------------------------------------------------------
+def _fly(port: int, key_file: Path, *extra: str, timeout_s: float = 150.0) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [PYTHON, "-m", "bridge.pilot.cli", str(ROOT / "policies" / "hover-x500-ctbr.yaml"), "--connect",
+         f"udpin:127.0.0.1:{port}", "--signing-key", str(key_file), "--json", *extra],
+        cwd=ROOT, capture_output=True, text=True, timeout=timeout_s, env={**os.environ, "MAVLINK20": "1"},
+    )  # fmt: skip
+
+
+def test_fly_with_the_key_against_a_signed_sim_and_a_mismatched_key_names_signing(tmp_path):
+    import json
+
+    key_file, other = tmp_path / "key.hex", tmp_path / "other.hex"
+    key_file.write_text(KEY.hex())
+    other.write_text(OTHER_KEY.hex())
+    port = free_ports(1)
+    with subprocess_vehicle("--mavlink", f"udpout:127.0.0.1:{port}", "--lockstep", "--signing-key", str(key_file)) as p:
+        flown = _fly(port, key_file, "--duration", "1")
+        t0 = time.monotonic()
+        refused = _fly(port, other, "--duration", "1", "--heartbeat-wait", "3", timeout_s=60.0)
+        refused_s = time.monotonic() - t0
+    assert flown.returncode == 0, flown.stderr[-2000:]
+    summary = json.loads(flown.stdout.strip().splitlines()[-1])
+    assert summary["lockstep"] is True and summary["steps"] == 50 and summary["success"] and summary["disarmed"]
+    assert refused.returncode == 2 and refused_s < 30  # an error, not a hang
+    last = refused.stderr.strip().splitlines()[-1]
+    assert "MAVLink 2 signing" in last and "failed the check" in last, refused.stderr
+    # every message of the pilot with the key was accepted (the other never got a heartbeat to answer)
+    assert "sysid 1: no bad input" in p.output, p.output
+
+
+def test_fly_bad_key_file_is_one_line_exit_2(tmp_path):
+    bad = tmp_path / "key.hex"
+    bad.write_text("0123")
+    p = _fly(free_ports(1), bad, timeout_s=60.0)
+    assert p.returncode == 2 and "signing key file" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
