@@ -59,10 +59,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-delay-ms", type=float, default=0.0, metavar="D", help="emulated link: one-way delay (ms, wall time)")
     p.add_argument("--link-jitter-ms", type=float, default=0.0, metavar="J",
                    help="emulated link: delay uniform in D +- J ms (reorders datagrams only as the jitter makes it)")
+    p.add_argument("--link-seed", type=int, default=0, metavar="S", help="seed of the emulated link's draws (default 0)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: the 32-byte secret as 64 hex characters; sign everything sent, "
                         "accept only correctly signed messages (RADIO_STATUS also unsigned)")
-    p.add_argument("--link-seed", type=int, default=0, metavar="S", help="seed of the emulated link's draws (default 0)")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
 
