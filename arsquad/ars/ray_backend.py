@@ -102,10 +102,11 @@ def connect(address: str | None, num_cpus: int | None = None, timeout_s: float =
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         kwargs.update(num_cpus=num_cpus, runtime_env={"env_vars": SINGLE_THREAD_ENV})
     else:
+        t0 = time.perf_counter()
         _check_reachable(address, timeout_s)
         kwargs = {"address": address, "log_to_driver": False, "logging_level": logging.WARNING,
                   "runtime_env": {"env_vars": SINGLE_THREAD_ENV}}  # fmt: skip
-        return _join_bounded(ray, kwargs, address, timeout_s)
+        return _join_bounded(ray, kwargs, address, timeout_s, time.perf_counter() - t0)
     # a local cluster starts in this thread: Ray's processes die with the thread that started them
     try:
         ray.init(**kwargs)
@@ -123,9 +124,10 @@ def _info(ray, address: str) -> ClusterInfo:
     return ClusterInfo(address, int(ray.cluster_resources().get("CPU", 0)), len(nodes), ray.__version__)
 
 
-def _join_bounded(ray, kwargs: dict, address: str, timeout_s: float) -> ClusterInfo:
-    """ray.init(address=...) on a helper thread, given up after timeout_s (Ray's own waits for
-    an address that answers but is not a Ray head run to minutes)."""
+def _join_bounded(ray, kwargs: dict, address: str, timeout_s: float, spent_s: float) -> ClusterInfo:
+    """ray.init(address=...) on a helper thread, given up timeout_s after the connect began,
+    spent_s ago (Ray's own waits for an address that answers but is not a Ray head run to
+    minutes)."""
     outcome: dict = {}
 
     def init() -> None:
@@ -141,7 +143,7 @@ def _join_bounded(ray, kwargs: dict, address: str, timeout_s: float) -> ClusterI
     worker_log.setLevel(logging.ERROR)  # its warning that a helper thread sets no SIGTERM handler
     try:
         thread.start()
-        thread.join(timeout_s)
+        thread.join(max(1.0, timeout_s - spent_s))
     finally:
         worker_log.setLevel(level)
     if thread.is_alive():
