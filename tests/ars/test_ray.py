@@ -125,7 +125,7 @@ def test_a_run_resumed_on_the_other_backend_equals_the_uninterrupted_run(cluster
 
 def test_a_worker_killed_mid_iteration_is_replaced_and_the_iteration_gives_the_same_result(cluster):
     cfg = small_config("V2-t")
-    cfg = dataclasses.replace(cfg, task_overrides={"runtime_s": 3.0}, ars=dataclasses.replace(cfg.ars, n_directions=16))
+    cfg = dataclasses.replace(cfg, task_overrides={"runtime_s": 3.0}, ars=dataclasses.replace(cfg.ars, n_directions=64))
     spec, table = build_spec(cfg), NoiseTable(cfg.seed, cfg.ars.noise_table_size)
     rng = np.random.default_rng(5)
     weights = 0.01 * rng.standard_normal((ACTION_SIZE, O.SIZE))
@@ -139,7 +139,7 @@ def test_a_worker_killed_mid_iteration_is_replaced_and_the_iteration_gives_the_s
     try:
         pids = [pid for pid, _ in backend.worker_status()]
         refs, bounds = backend.submit(weights, offsets, cfg.ars.noise, mean, inv_std, starts)
-        os.kill(pids[0], signal.SIGKILL)  # its shard is on its way or running
+        os.kill(pids[0], signal.SIGKILL)  # its shard (30 ms of compute here) is on its way or running
         returns, n_steps, stat = backend.gather(refs, bounds, len(offsets), O.SIZE)
         after = backend.worker_status()
     finally:
