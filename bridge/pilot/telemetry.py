@@ -14,8 +14,9 @@ from arsquad.sim.layout import S
 
 def state_from_telemetry(lpn, aq, actuators=None, max_rotor_speed_rad_s: float = 0.0) -> np.ndarray:
     """A state row (1, S.SIZE), ENU/FLU, from LOCAL_POSITION_NED and ATTITUDE_QUATERNION, and
-    the rotor speeds from arsquad's ACTUATOR_OUTPUT_STATUS (fraction of max) when given. The rate
-    controller's memory is not in the telemetry: zero."""
+    the rotor speeds from arsquad's ACTUATOR_OUTPUT_STATUS (fraction of max) when given, else NaN
+    (unknown: PX4 and ArduCopter send no rotor speeds; recordings then show none, not zero). The
+    rate controller's memory is not in the telemetry: zero."""
     p_ned = np.array([lpn.x, lpn.y, lpn.z], dtype=float)
     v_ned = np.array([lpn.vx, lpn.vy, lpn.vz], dtype=float)
     q_ned_frd = np.array([aq.q1, aq.q2, aq.q3, aq.q4], dtype=float)
@@ -27,7 +28,7 @@ def state_from_telemetry(lpn, aq, actuators=None, max_rotor_speed_rad_s: float =
         quaternion_wxyz=frames.quat_ned_frd_to_enu_flu(q_ned_frd),
         body_rates_flu_rad_s=frames.frd_to_flu(w_frd),
         rotor_speeds_rad_s=(np.asarray(actuators.actuator[:4], dtype=float) * max_rotor_speed_rad_s
-                            if actuators is not None else 0.0),
+                            if actuators is not None else np.nan),
     )  # fmt: skip
 
 

@@ -59,6 +59,10 @@ def test_telemetry_round_trip_through_the_vehicles_encoders():
     np.testing.assert_allclose(frames.quat_canonical(back[0, S.QUAT]), frames.quat_canonical(s[0, S.QUAT]), atol=1e-6)
     np.testing.assert_allclose(back[0, S.RATES], s[0, S.RATES], atol=1e-6)
     np.testing.assert_allclose(back[0, S.ROTORS], s[0, S.ROTORS], rtol=1e-6)
+    # PX4 and ArduCopter send no rotor speeds: unknown (NaN), never a made-up zero
+    unknown = state_from_telemetry(lpn, aq)
+    assert np.isnan(unknown[0, S.ROTORS]).all()
+    np.testing.assert_array_equal(unknown[0, S.POS], back[0, S.POS])
 
 
 @pytest.mark.parametrize("control", ["ctbr", "motors"])
