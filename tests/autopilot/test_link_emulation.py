@@ -208,40 +208,29 @@ def test_lockstep_with_loss_does_not_hang():
 def test_tcp_link_is_delayed_in_order_never_lost():
     """On a tcpin link the emulation delays the stream (both ways) but loses nothing: every PING
     is answered, after at least twice the delay, in the order sent."""
-    from conftest import make_vehicle
     from pymavlink import mavutil
 
-    from bridge.autopilot.server import Server, VehicleRunner
-    from bridge.links import Endpoint
-
     port = free_ports(1)
-    veh = make_vehicle()
-    settings = LinkSettings(loss=0.5, delay_s=0.03, jitter_s=0.01)
-    server = Server([VehicleRunner(veh, [Endpoint("tcpin", "127.0.0.1", port)], settings)])
-    server.open()
-    thread = server.run_in_thread()
-    conn = None
-    try:
+    args = ("--mavlink", f"tcpin:127.0.0.1:{port}", "--link-loss", "0.5", "--link-delay-ms", "30", "--link-jitter-ms", "10")
+    with subprocess_vehicle(*args) as p:
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
-        assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None
-        sent_at, rtt_s, order = {}, {}, []
-        for seq in range(40):
-            sent_at[seq] = time.monotonic()
-            conn.mav.ping_send(0, seq, 0, 0)
-            time.sleep(0.005)
-        end = time.monotonic() + 5.0
-        while len(rtt_s) < 40 and time.monotonic() < end:
-            m = conn.recv_match(type="PING", blocking=True, timeout=0.2)
-            if m is not None and m.target_system == 255:
-                rtt_s[m.seq] = time.monotonic() - sent_at[m.seq]
-                order.append(m.seq)
-    finally:
-        server.stop()
-        thread.join(10)
-        server.close()
-        if conn is not None:
+        try:
+            assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None
+            sent_at, rtt_s, order = {}, {}, []
+            for seq in range(40):
+                sent_at[seq] = time.monotonic()
+                conn.mav.ping_send(0, seq, 0, 0)
+                time.sleep(0.005)
+            end = time.monotonic() + 5.0
+            while len(rtt_s) < 40 and time.monotonic() < end:
+                m = conn.recv_match(type="PING", blocking=True, timeout=0.2)
+                if m is not None and m.target_system == 255:
+                    rtt_s[m.seq] = time.monotonic() - sent_at[m.seq]
+                    order.append(m.seq)
+        finally:
             conn.close()
     assert order == list(range(40))  # all of them, in order: a stream loses and reorders nothing
     assert min(rtt_s.values()) >= 2 * 0.02 - 1e-3  # two delays of at least D - J
-    assert veh.link_emulation["sent_dropped"] == 0 and veh.link_emulation["received_dropped"] == 0
-    assert veh.link_emulation["received_delayed"] > 0 and veh.link_emulation["sent_delayed"] > 0
+    counts = _summary_counts(p.output)
+    assert counts["sent_dropped"] == 0 and counts["received_dropped"] == 0
+    assert counts["received_delayed"] >= 1 and counts["sent_delayed"] > 40
