@@ -100,7 +100,8 @@ def connect(address: str | None, num_cpus: int | None = None, timeout_s: float =
     kwargs: dict = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING}
     if address is None:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        kwargs.update(num_cpus=num_cpus, runtime_env={"env_vars": SINGLE_THREAD_ENV})
+        # "local": a new cluster for this run, even where another local one runs (ray.init would join it)
+        kwargs.update(address="local", num_cpus=num_cpus, runtime_env={"env_vars": SINGLE_THREAD_ENV})
     else:
         t0 = time.perf_counter()
         _check_reachable(address, timeout_s)
