@@ -23,8 +23,8 @@ import time
 from dataclasses import dataclass
 
 from bridge.link_emulation import EmulatedLink, LinkSettings
-from bridge.signing import SignatureCheck
 from bridge.links import Endpoint, Link
+from bridge.signing import SignatureCheck
 from bridge.autopilot.vehicle import COMPONENT_ID, Vehicle
 
 log = logging.getLogger("bridge.server")
