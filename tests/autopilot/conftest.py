@@ -270,6 +270,32 @@ def stop_process(p: subprocess.Popen) -> None:
             p.wait(5)
 
 
+MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
+
+
+def run_mavproxy(port: int, basedir: Path, modules: str, *commands: str, timeout_s: float = 30.0) -> str:
+    """MAVProxy as a ground station listening on udp 127.0.0.1:port (state and saved parameters in
+    basedir), with `--default-modules=modules` and `--cmd` commands, until it says it saved the
+    parameters or timeout_s; stopped by its pid. Returns what it printed."""
+    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1", "HOME": str(basedir)}
+    cmd = [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{port}", "--non-interactive",
+           f"--state-basedir={basedir}", f"--default-modules={modules}"]  # fmt: skip
+    if commands:
+        cmd += ["--cmd", "; ".join(commands)]
+    mp = subprocess.Popen(cmd, cwd=basedir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    reader = LineReader(mp)
+    try:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            line = reader.next_line(end - time.monotonic())
+            if line is None or ("Saved" in line and "parameters" in line):
+                break
+    finally:
+        stop_process(mp)
+        mp.stdout.close()
+    return "".join(reader.lines)
+
+
 @contextlib.contextmanager
 def subprocess_vehicle(*args: str, ready_timeout: float = 30.0, count: int = 1):
     """`python -m bridge.autopilot.cli ARGS` as a subprocess; yields the Popen once `count` vehicles

@@ -4,15 +4,7 @@ bytewise INT32 values) and saves it."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import time
-from pathlib import Path
-
-from conftest import LineReader, free_ports, stop_process, subprocess_vehicle
-
-MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
+from conftest import free_ports, run_mavproxy, subprocess_vehicle
 
 
 def test_mavproxy_fetches_the_parameter_list(tmp_path):
@@ -22,23 +14,7 @@ def test_mavproxy_fetches_the_parameter_list(tmp_path):
         from arsquad.sim.vehicle import load_vehicle
 
         n_params = len(ParamStore(default_specs(load_vehicle("x500"))))
-        env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
-        mp = subprocess.Popen(
-            [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{port}", "--non-interactive",
-             f"--state-basedir={tmp_path}", "--default-modules=param"],
-            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-        )  # fmt: skip
-        reader = LineReader(mp)
-        try:
-            end = time.monotonic() + 30.0
-            while time.monotonic() < end:
-                line = reader.next_line(end - time.monotonic())
-                if line is None or ("Saved" in line and "parameters" in line):
-                    break
-        finally:
-            stop_process(mp)
-            mp.stdout.close()
-    out = "".join(reader.lines)
+        out = run_mavproxy(port, tmp_path, "param", timeout_s=30.0)
     assert "Detected vehicle 1:1" in out, out
     assert f"Received {n_params} parameters" in out, out
     saved = {}

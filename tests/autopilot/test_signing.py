@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import PYTHON, ROOT, LineReader, free_ports, stop_process, subprocess_vehicle
+from conftest import PYTHON, ROOT, free_ports, run_mavproxy, subprocess_vehicle
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -25,7 +25,6 @@ from bridge.links import Endpoint, Link, decode_datagram
 
 KEY = hashlib.sha256(b"arsquad-test-passphrase").digest()
 OTHER_KEY = hashlib.sha256(b"not-the-passphrase").digest()
-MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 
 
 def _signer(key: bytes, link_id: int = 0, timestamp: int | None = None, src=(255, 190)) -> mavlink.MAVLink:
@@ -191,25 +190,8 @@ def test_signed_sim_answers_the_key_holder_only(tmp_path):
     assert counts.get("signing_bad_signature", 0) >= 2 and counts.get("signing_unsigned", 0) >= 2, p.output
 
 
-def _mavproxy(port: int, tmp_path: Path, passphrase: str, timeout_s: float):
-    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1", "HOME": str(tmp_path)}
-    mp = subprocess.Popen(
-        [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{port}", "--non-interactive",
-         f"--state-basedir={tmp_path}", "--default-modules=param,signing",
-         "--cmd", f"signing key {passphrase}; param fetch"],
-        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-    )  # fmt: skip
-    reader = LineReader(mp)
-    try:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            line = reader.next_line(end - time.monotonic())
-            if line is None or ("Saved" in line and "parameters" in line):
-                break
-    finally:
-        stop_process(mp)
-        mp.stdout.close()
-    return "".join(reader.lines)
+def _mavproxy(port: int, basedir: Path, passphrase: str, timeout_s: float) -> str:
+    return run_mavproxy(port, basedir, "param,signing", f"signing key {passphrase}", "param fetch", timeout_s=timeout_s)
 
 
 def test_mavproxy_signing_module_reads_parameters(tmp_path):
