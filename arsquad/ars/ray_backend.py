@@ -279,7 +279,6 @@ class RayBackend:
     def submit(self, weights: np.ndarray, offsets: np.ndarray, noise: float, mean: np.ndarray,
                inv_std: np.ndarray, starts: np.ndarray) -> tuple[list, list[tuple[int, int]]]:  # fmt: skip
         """Send each worker its shard; the pending results and the shards' bounds."""
-        ray = self.ray
         bounds = shard_bounds(len(offsets), self.n_workers)
         # M and the normalisation are a few hundred bytes: sent inline with each shard
         refs = [

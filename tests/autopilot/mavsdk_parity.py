@@ -34,7 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from conftest import free_ports, stop_process, subprocess_vehicle  # noqa: E402
+from conftest import free_ports, subprocess_vehicle  # noqa: E402
 from test_mavsdk import connect, first, mavsdk_server  # noqa: E402
 
 from bridge.modes import decode_custom_mode  # noqa: E402
