@@ -15,7 +15,7 @@ class FlyError(UserError):
 
 def add_parser(sub) -> None:
     p = sub.add_parser("fly", help="fly a policy file through MAVLink (arsquad sim or PX4 SITL)")
-    p.add_argument("policy", help="policy file (policy.yaml)")
+    p.add_argument("policy", help="a policy file (policy.yaml), or a shipped policy by name (hover-x500-ctbr)")
     p.add_argument("--connect", default=None, metavar="URL",
                    help="pymavlink string or MAVSDK-style URL (default udpin://127.0.0.1:14540, where PX4 SITL sends)")
     p.add_argument("--duration", type=float, default=10.0, help="seconds under the policy (default 10)")
