@@ -47,26 +47,23 @@ def quat_canonical(q: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0, -q, q)
 
 
+def _matrix_rows(w, x, y, z) -> list:
+    """The rotation matrix of quaternion (w, x, y, z), row by row: floats or arrays alike."""
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotation matrices of (..., 4) unit quaternions."""
     q = np.asarray(q, dtype=float)
     if q.ndim == 1:  # one quaternion (the MAVLink and SITL servers, every step): the same
         # arithmetic in Python floats, without a dozen small-array operations
-        w, x, y, z = q.tolist()
-        return np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ])  # fmt: skip
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
+        return np.array(_matrix_rows(*q.tolist()))
+    rows = _matrix_rows(*np.moveaxis(q, -1, 0))
+    return np.stack([np.stack(row, -1) for row in rows], axis=-2)
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
