@@ -115,6 +115,7 @@ def log_static(rec: rr.RecordingStream, params: VehicleParams, control: str, tar
     """The blueprint (its eye framing `path_enu_m` and the target, or the target alone), the
     airframe, the target and the series styles (once per recording)."""
     framed = [np.asarray(p, dtype=float).reshape(-1, 3) for p in (path_enu_m, target_enu_m) if p is not None]
+    framed = [p for p in framed if np.isfinite(p).all(axis=1).any()]  # nothing to frame in an empty path
     live = path_enu_m is None or len(path_enu_m) == 0
     eye = eye_framing(np.vstack(framed), LIVE_FRAME_RADIUS_M if live else MIN_FRAME_RADIUS_M) if framed else None
     rec.send_blueprint(blueprint(eye))

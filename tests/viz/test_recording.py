@@ -1,5 +1,6 @@
 """Rerun recordings read back: `rerun rrd verify` passes and the logged values are the flight."""
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -172,3 +173,14 @@ def test_framing_a_long_climb_keeps_both_ends_in_view():
     for p in (climb[0], climb[-1]):
         assert _angle_deg(p - position, target - position) <= half + 1e-6
     assert position[2] > 0
+
+
+def test_a_recording_with_no_steps_and_no_target_still_opens(tmp_path):
+    """Nothing to frame: the view keeps the viewer's own eye, and the file verifies."""
+    spec = make_spec("hover", "x500", "motors", True, runtime_s=1.0)
+    eps, obs = episode.reset(spec, np.random.default_rng(3), 1)
+    trace = rollout.rollout(spec, lambda o, idx: np.tile(spec.hover_action, (len(idx), 1)), eps, obs, record=(0,)).traces[0]
+    empty = trace.__class__(*[a[:0] for a in dataclasses.astuple(trace)])
+    path = save_recording(tmp_path / "empty.rrd", empty, spec.params, spec.control)
+    p = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
