@@ -101,7 +101,9 @@ def connect(address: str | None, num_cpus: int | None = None, timeout_s: float =
     if address is None:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         # "local": a new cluster for this run, even where another local one runs (ray.init would join it)
-        kwargs.update(address="local", num_cpus=num_cpus, runtime_env={"env_vars": SINGLE_THREAD_ENV})
+        # on loopback: a cluster for this run only (Ray would bind the machine's outward address)
+        kwargs.update(address="local", num_cpus=num_cpus, _node_ip_address="127.0.0.1",
+                      runtime_env={"env_vars": SINGLE_THREAD_ENV})  # fmt: skip
     else:
         t0 = time.perf_counter()
         _check_reachable(address, timeout_s)
