@@ -3,6 +3,17 @@
 A valid setpoint replaces the last one; in lockstep OFFBOARD it also advances time by one control
 period. The stream counts as running while setpoints arrive at >= 2 Hz (simulated time); it is
 lost after COM_OF_LOSS_T s without one (the commander then takes COM_OBL_RC_ACT).
+
+Lockstep through a lossy link: a setpoint's time stamp (`setpoint_stamp_ms`: SET_ATTITUDE_TARGET's
+and SET_POSITION_TARGET_*'s time_boot_ms, SET_ACTUATOR_CONTROL_TARGET's time_usec / 1000) names
+the telemetry it answers; arsquad's pilot stamps each with the time_boot_ms of the position it
+acted on. A stamped setpoint whose stamp is not newer than the newest one stepped on since
+lockstep began has been answered already (a client's repeat after a lost step, or a late copy
+that jitter let another overtake): it does not step time again; a repeat of the newest is
+answered with that step's telemetry again (`Vehicle.repeat_step_telemetry`), so a lost step's
+telemetry comes again too. Stamp 0 means unstamped: every such setpoint steps, as before.
+Clients stamping from their own clock must keep their stamps increasing (at most one setpoint
+per millisecond).
 """
 
 from __future__ import annotations
@@ -25,12 +36,21 @@ if TYPE_CHECKING:
 OFFBOARD_STREAM_MAX_GAP_S = 0.5  # PX4: the setpoint stream must run at >= 2 Hz
 
 
+def setpoint_stamp_ms(msg) -> int:
+    """The time stamp (ms) a setpoint carries; 0 when it carries none."""
+    if msg.get_type() == "SET_ACTUATOR_CONTROL_TARGET":
+        return int(msg.time_usec) // 1000
+    return int(getattr(msg, "time_boot_ms", 0))
+
+
 class Offboard:
     def __init__(self, vehicle: Vehicle) -> None:
         self.v = vehicle
         self.setpoint: OffboardSetpoint | None = None
         self.last_setpoint_s = -math.inf
         self.last_thrust = vehicle.vehicle_params.hover_collective_thrust  # attitude targets without thrust
+        self.newest_stepped_ms: int | None = None  # lockstep: the newest stamp stepped on (None: none yet)
+        self.repeats = 0  # lockstep: stamped setpoints already stepped on (not stepped again)
 
     def on_setpoint(self, msg, peer, wall_s: float) -> None:
         v = self.v
@@ -47,6 +67,17 @@ class Offboard:
         except BadSetpoint as exc:
             v.reject(exc.kind, f"{mtype}: {exc}")
             return
+        if not v.lockstep_active:
+            self.newest_stepped_ms = None  # a new lockstep run starts its own stamps
+        else:
+            stamp = setpoint_stamp_ms(msg)
+            if stamp != 0 and self.newest_stepped_ms is not None and stamp <= self.newest_stepped_ms:
+                self.repeats += 1
+                if stamp == self.newest_stepped_ms:
+                    v.repeat_step_telemetry()
+                return
+            if stamp != 0:
+                self.newest_stepped_ms = stamp
         self.setpoint = sp
         self.last_setpoint_s = v.t_s
         if math.isfinite(sp.thrust):

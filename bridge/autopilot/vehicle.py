@@ -113,6 +113,7 @@ class Vehicle:
         self.battery = BatteryState()
         self.home_ned_m = np.zeros(3)
         self._truth: messages.Truth | None = None
+        self.step_telemetry: list = []  # lockstep: what the latest step sent
         # derived from parameters (refreshed when params.version changes)
         self._derived_version = -1
         self.vehicle_params = config.vehicle
@@ -195,10 +196,19 @@ class Vehicle:
         self.telemetry.send_due()
 
     def step_control_period(self) -> None:
-        """One whole control period as one call of the dynamics (lockstep), then telemetry."""
+        """One whole control period as one call of the dynamics (lockstep), then telemetry (kept,
+        to answer a repeated setpoint with it: offboard.py)."""
         self._control_step()
         self._physics(self.steps_per_control)
+        first = len(self.outbox)
         self.telemetry.send_due()
+        self.step_telemetry = [msg for msg, _ in self.outbox[first:]]
+
+    def repeat_step_telemetry(self) -> None:
+        """Lockstep: the telemetry of the latest step again (its setpoint came again: the client
+        did not get it), to every link as the first time."""
+        for msg in self.step_telemetry:
+            self.send(msg)
 
     def _physics(self, n_steps: int) -> None:
         dt = n_steps * self.physics_dt_s
@@ -338,6 +348,8 @@ class Vehicle:
         else:
             counts = ", ".join(f"{k} {v}" for k, v in sorted(self.bad_input.items()))
             line = f"sysid {self.sysid}: bad input dropped: {counts}"
+        if self.offboard.repeats:
+            line += f"; lockstep: {self.offboard.repeats} repeated setpoints not stepped again"
         if self.link_settings is not None:
             e = self.link_emulation
             line += (f"; {self.link_settings.describe()}: sent {e['sent_dropped']} dropped, {e['sent_delayed']} delayed; "

@@ -143,8 +143,8 @@ class ArduCopterSequence:
         self.saved_guid_options = old
         wanted = with_thrust_as_thrust(int(old))
         if wanted != int(old):
-            link.set_param("GUID_OPTIONS", wanted, mavlink.MAV_PARAM_TYPE_INT32)
-            link.wait_for(lambda: link.read_param("GUID_OPTIONS", 0.5) == wanted, 3.0, "ArduCopter to take GUID_OPTIONS bit 3")
+            if link.set_param("GUID_OPTIONS", wanted, mavlink.MAV_PARAM_TYPE_INT32) != wanted:  # its echo
+                raise PilotError(f"ArduCopter did not take GUID_OPTIONS {wanted} (bit 3, thrust as thrust)")
         link.event(f"GUID_OPTIONS {int(old)} -> {wanted} (thrust as thrust)")
         if self.mode is not CopterMode.GUIDED:
             raise PilotError(f"ArduCopter left GUIDED before the policy (now {self.mode.label if self.mode else '?'})")
@@ -154,8 +154,11 @@ class ArduCopterSequence:
         if self.saved_guid_options is None:
             return
         old, self.saved_guid_options = int(self.saved_guid_options), None
-        self.link.set_param("GUID_OPTIONS", old, mavlink.MAV_PARAM_TYPE_INT32)
-        if self.link.read_param("GUID_OPTIONS", 1.0) == old:
+        try:
+            echoed = self.link.set_param("GUID_OPTIONS", old, mavlink.MAV_PARAM_TYPE_INT32)
+        except PilotError:
+            echoed = None
+        if echoed == old:
             self.link.event(f"GUID_OPTIONS restored to {old}")
         else:
             self.link.event(f"GUID_OPTIONS not confirmed restored to {old}", "WARN")

@@ -1,5 +1,7 @@
 """The pilot's MAVLink session with one autopilot: connect, receive and keep the latest of each
-message, wait (always bounded), send commands and wait for their ACK, read parameters.
+message, wait (always bounded), send commands, stream requests, message requests and parameter
+reads and sets, each re-sent with backoff within a bounded total time until the evidence that
+it was done arrives (`requests`: the ACK, the stream, the message, the PARAM_VALUE).
 
 Autopilot-neutral: the flight sequence of the autopilot at the other end (`px4`, ...) decodes
 its flight modes (`decode_mode`) and drives the session.
@@ -19,6 +21,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from bridge.pilot.identify import is_autopilot_heartbeat  # noqa: E402
+from bridge.pilot.requests import CommandRequest, MessageRequest, Request, Retry, StreamRequest  # noqa: E402
 from bridge.pilot.telemetry import param_value  # noqa: E402
 
 DEFAULT_CONNECT = "udpin:127.0.0.1:14540"  # where PX4 SITL (and `arsquad sim`) send the API stream
@@ -28,6 +31,12 @@ PILOT_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
 class PilotError(RuntimeError):
     """The flight cannot start or go on; the message is one line."""
+
+
+def command_name(command: int) -> str:
+    """MAV_CMD's name of a command id (MAV_CMD_DO_SET_MODE -> "DO_SET_MODE")."""
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else "unknown"
 
 
 def pymavlink_url(url: str) -> str:
@@ -68,6 +77,7 @@ class AutopilotLink:
         self.latest_at: dict[str, float] = {}
         self.arrivals: dict[str, int] = {}
         self.events: list = []
+        self.retry = Retry()  # the schedule of every request that matters (requests.Retry)
         self.signing_key: bytes | None = None  # MAVLink 2 signing (`fly --signing-key`), set before open()
         self._signing = None
 
@@ -178,45 +188,128 @@ class AutopilotLink:
         return all(now - self.latest_at.get(k, -1e9) <= max_age_s for k in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"))
 
     # ---- sending ------------------------------------------------------------------------------
-    def command(self, command: int, *params: float, timeout_s: float = 3.0, tries: int = 3, keep_alive=None) -> int:
-        """COMMAND_LONG to the autopilot; waits for its COMMAND_ACK (IN_PROGRESS keeps waiting).
-        keep_alive(), if given, runs about every 20 ms meanwhile (a setpoint stream)."""
+    def _drive(self, req, send, keep_alive=None, on_message=None) -> None:
+        """Send `req`'s tries on its schedule (send(try_number)) and pump, handing every COMMAND_ACK
+        to req.on_ack and every other message to on_message, until it is done, refused or expired.
+        keep_alive(), if given, runs about every 20 ms meanwhile."""
+        while True:
+            now = time.monotonic()
+            if req.due(now):
+                send(req.sent())
+            if req.done or req.expired(now) or (isinstance(req, MessageRequest) and req.all_refused()):
+                return
+            wait = min(0.02, max(0.0, req.next_event_s() - time.monotonic()))
+            for msg in self.pump(wait):
+                arrived = time.monotonic()
+                if msg.get_type() == "COMMAND_ACK":
+                    req.on_ack(msg, arrived)
+                elif on_message is not None:
+                    on_message(msg, arrived)
+            if keep_alive is not None:
+                keep_alive()
+
+    def _us(self) -> tuple[int, int]:
+        return self.conn.mav.srcSystem, self.conn.mav.srcComponent
+
+    def command(self, command: int, *params: float, keep_alive=None, retry: Retry | None = None) -> int:
+        """COMMAND_LONG to the autopilot, re-sent on `retry`'s schedule (confirmation = the try)
+        until its COMMAND_ACK (requests.CommandRequest); returns the ACK's result. PilotError
+        when none came within the retry's total time. keep_alive() runs about every 20 ms."""
         p = list(params) + [0.0] * (7 - len(params))
-        for attempt in range(tries):
-            self.latest.pop("COMMAND_ACK", None)
-            self.conn.mav.command_long_send(self.target[0], self.target[1], command, attempt, *p)
-            end = time.monotonic() + timeout_s
-            while time.monotonic() < end:
-                self.pump(0.02)
-                if keep_alive is not None:
-                    keep_alive()
-                ack = self.latest.get("COMMAND_ACK")
-                if ack is not None and ack.command == command and ack.result != mavlink.MAV_RESULT_IN_PROGRESS:
-                    return ack.result
-        raise PilotError(f"no COMMAND_ACK for command {command} after {tries} tries")
+        retry = retry or self.retry
+        req = CommandRequest(retry, time.monotonic(), command=command, target=self.target, us=self._us())
+        self._drive(req, lambda n: self.conn.mav.command_long_send(self.target[0], self.target[1], command, min(n, 255), *p),
+                    keep_alive)  # fmt: skip
+        if req.result is None:
+            raise PilotError(f"no COMMAND_ACK for command {command} ({command_name(command)}) after "
+                             f"{retry.describe(req.tries)}")  # fmt: skip
+        return req.result
+
+    def request_stream(self, msg_id: int, interval_us: int, retry: Retry | None = None) -> str:
+        """SET_MESSAGE_INTERVAL, re-sent until its ACK or the stream arriving at the rate
+        (requests.StreamRequest); returns how it was confirmed ("ack" or "arrivals"). PilotError
+        when the autopilot refused it or nothing confirmed it within the retry's total time."""
+        retry = retry or self.retry
+        kind = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map else str(msg_id)
+        req = StreamRequest(retry, time.monotonic(), command=mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, target=self.target,
+                            us=self._us(), msg_type=kind, interval_us=interval_us)  # fmt: skip
+        send = lambda n: self.conn.mav.command_long_send(  # noqa: E731
+            self.target[0], self.target[1], mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, min(n, 255), msg_id, interval_us, 0, 0, 0, 0, 0)
+        self._drive(req, send, on_message=req.on_message)
+        rate = f"{1e6 / interval_us:g} Hz" if interval_us > 0 else f"interval {interval_us}"
+        if req.result is None:
+            raise PilotError(f"the stream of {kind} at {rate} was not confirmed (no COMMAND_ACK, not arriving at "
+                             f"that rate) after {retry.describe(req.tries)}")  # fmt: skip
+        if req.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise PilotError(f"autopilot refused the stream of {kind} at {rate} (result {req.result})")
+        return req.by
+
+    def fetch_message(self, msg_id: int, alternates: tuple[int, ...] = (), retry: Retry | None = None):
+        """REQUEST_MESSAGE for `msg_id` (alternating with the legacy commands `alternates`, each
+        asking for it by param1 = 1), re-sent until the message comes; (message or None, what was
+        asked: "N requests in T s", or the refusals)."""
+        retry = retry or self.retry
+        kind = mavlink.mavlink_map[msg_id].msgname
+        commands = (mavlink.MAV_CMD_REQUEST_MESSAGE, *alternates)
+        req = MessageRequest(retry, time.monotonic(), msg_type=kind, commands=commands, target=self.target, us=self._us())
+
+        def send(n):
+            command = req.command_for_try(n)
+            p1 = msg_id if command == mavlink.MAV_CMD_REQUEST_MESSAGE else 1
+            self.conn.mav.command_long_send(self.target[0], self.target[1], command, min(n, 255), p1, 0, 0, 0, 0, 0, 0)
+
+        before = self.latest.get(kind)
+        self._drive(req, send, on_message=lambda msg, t: req.on_message(msg))
+        if req.message is None and self.latest.get(kind) is not before:
+            req.message = self.latest[kind]  # it came unasked meanwhile (dispatch keeps it too)
+        asked = f"{req.tries} requests in {retry.total_s:g} s"
+        if req.all_refused():
+            asked = "refused: " + ", ".join(f"command {c} result {r}" for c, r in req.refused.items())
+        return req.message, asked
 
     def request_message(self, msg_id: int) -> None:
-        """REQUEST_MESSAGE, not waiting for its ACK (the message itself is what counts)."""
+        """One REQUEST_MESSAGE, not waiting for anything (the caller checks what arrives)."""
         self.conn.mav.command_long_send(self.target[0], self.target[1], mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                         msg_id, 0, 0, 0, 0, 0, 0)  # fmt: skip
 
-    def read_param(self, name: str, timeout_s: float = 1.0) -> float | None:
-        """A parameter's value, or None when the autopilot does not answer (it has no such one)."""
-        self.latest.pop("PARAM_VALUE", None)
-        self.conn.mav.param_request_read_send(self.target[0], self.target[1], name.encode(), -1)
-        try:
-            msg = self.wait_for(lambda: (pv := self.latest.get("PARAM_VALUE")) is not None
-                                and pv.param_id == name and pv, timeout_s, f"parameter {name}")  # fmt: skip
-        except PilotError:
-            return None
-        return param_value(msg, self.param_bytewise)
+    def read_param(self, name: str, retry: Retry | None = None) -> float | None:
+        """A parameter's value, PARAM_REQUEST_READ re-sent on `retry`'s schedule until its
+        PARAM_VALUE; None when none came (the autopilot has no such parameter, or the link lost
+        every try: the caller says which it takes it for)."""
+        value, _ = self._param_exchange(name, retry, lambda: self.conn.mav.param_request_read_send(
+            self.target[0], self.target[1], name.encode(), -1))  # fmt: skip
+        return None if value is None else param_value(value, self.param_bytewise)
 
-    def set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> None:
-        """PARAM_SET (not waiting for the echo); an integer type is encoded as read_param reads."""
+    def set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32,
+                  retry: Retry | None = None) -> float:  # fmt: skip
+        """PARAM_SET, re-sent until the autopilot's PARAM_VALUE echo of it; returns the value it
+        echoed (it may keep the old one: the caller checks). An integer type is encoded as
+        read_param reads. PilotError when no echo came."""
         encoded = float(value)
         if param_type != mavlink.MAV_PARAM_TYPE_REAL32 and self.param_bytewise:
             encoded = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        self.conn.mav.param_set_send(self.target[0], self.target[1], name.encode(), encoded, param_type)
+        wanted = param_value(mavlink.MAVLink_param_value_message(name.encode(), encoded, param_type, 0, 0), self.param_bytewise)
+        echo, tries = self._param_exchange(name, retry, lambda: self.conn.mav.param_set_send(
+            self.target[0], self.target[1], name.encode(), encoded, param_type),
+            accept=lambda msg: abs(param_value(msg, self.param_bytewise) - wanted) <= 1e-6 * max(1.0, abs(wanted)))  # fmt: skip
+        if echo is None:
+            raise PilotError(f"no PARAM_VALUE echo for setting {name} after {(retry or self.retry).describe(tries)}")
+        return param_value(echo, self.param_bytewise)
+
+    def _param_exchange(self, name: str, retry: Retry | None, send, accept=lambda msg: True):
+        """send() on the retry schedule until a PARAM_VALUE named `name` that `accept`s arrives:
+        (it, or else the last one named `name`, or None; the tries). A set waits for the value it
+        asked for, so an answer to an earlier read still in flight is not taken for its echo."""
+        req = Request(retry or self.retry, time.monotonic())
+        got = []
+
+        def on_message(msg, arrived_s):
+            if msg.get_type() == "PARAM_VALUE" and msg.param_id == name and not req.done:
+                got.append(msg)
+                req.done = bool(accept(msg))
+
+        self._drive(req, lambda n: send(), on_message=on_message)
+        return (got[-1] if got else None), req.tries
 
     def write(self, msg) -> float:
         """Pack and send one message; returns the perf_counter time it was handed to the OS."""

@@ -27,9 +27,10 @@ from arsquad.tasks import core
 from arsquad.tasks.config import TaskConfig
 from arsquad.tasks.trace import Trace, TraceRecorder
 from bridge.pilot.ardupilot import ArduCopterSequence
-from bridge.pilot.identify import WHY_NO_MOTORS, autopilot_name, is_autopilot_heartbeat, supported_controls
+from bridge.pilot.identify import Identity, identify, is_autopilot_heartbeat
 from bridge.pilot.link import DEFAULT_CONNECT, AutopilotLink, PilotError
 from bridge.pilot.px4 import Px4Sequence
+from bridge.pilot.requests import Request, Retry
 from bridge.pilot.safety import SafetyLimits, safety_trip
 from bridge.pilot.setpoint import checked_action, setpoint_message, thrust_scale
 from bridge.pilot.telemetry import heading_aligned, state_from_telemetry, yaw_enu_rad
@@ -51,6 +52,8 @@ class FlightResult:
     latencies_s: list = field(default_factory=list)  # telemetry received -> setpoint sent
     thrust_scale: float = 1.0  # autopilot's hover thrust / the trained vehicle's (ctbr)
     heading_offset_deg: float = 0.0  # vehicle's heading at the policy's start - the task's (ENU)
+    autopilot_confirmed: bool = False  # by its AUTOPILOT_VERSION (else the heartbeat's word only)
+    setpoint_resends: int = 0  # lockstep: setpoints sent again because the next telemetry was late
 
     def summary(self, target_enu_m) -> dict:
         tr = self.trace
@@ -70,6 +73,8 @@ class FlightResult:
             "end_reason": self.reason,
             "thrust_scale": self.thrust_scale,
             "heading_offset_deg": self.heading_offset_deg,
+            "autopilot_confirmed": self.autopilot_confirmed,
+            "setpoint_resends": self.setpoint_resends,
         }
 
 
@@ -90,6 +95,10 @@ class PilotConfig:
     # policy's yaw action oscillated there; bridge/pilot/README.md); "auto": hold on PX4 and
     # ArduCopter, policy on arsquad's own vehicle
     yaw: str = "auto"
+    retry: Retry = field(default_factory=Retry)  # commands, streams, AUTOPILOT_VERSION, parameters
+    # lockstep: the last setpoint goes again when the telemetry it steps to has not come within
+    # this (a lost setpoint or a lost step; the vehicle knows a repeat by its time stamp)
+    lockstep_resend_s: float = 0.05
 
 
 class Pilot:
@@ -109,6 +118,8 @@ class Pilot:
         self.task = dataclasses.replace(task, runtime_s=steps * task.control_dt_s)
         self.on_step = on_step
         self.link = AutopilotLink(config.connect, log, on_event)
+        self.link.retry = config.retry
+        self.identity: Identity | None = None
         self.sequence = Px4Sequence(self.link)
         self.autopilot = ""
         self.autopilot_version = None
@@ -121,6 +132,9 @@ class Pilot:
         self.send_latencies: list = []  # the same until sendto returned
         self.success = False
         self._received_at = None
+        self._last_setpoint = None  # the message of the latest action, and when it went out
+        self._last_sent_s = 0.0
+        self.setpoint_resends = 0
 
     @property
     def events(self) -> list:
@@ -155,24 +169,23 @@ class Pilot:
         link.dispatch(hb)
         if hb.type != mavlink.MAV_TYPE_QUADROTOR:
             raise PilotError(f"system {link.target[0]} is MAV_TYPE {hb.type}, not a quadrotor")
-        link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-        try:
-            self.autopilot_version = link.wait_for(lambda: link.latest.get("AUTOPILOT_VERSION"), 3.0, "AUTOPILOT_VERSION")
-        except PilotError:
-            self.autopilot_version = None
-        controls = supported_controls(self.autopilot_version)
-        who = autopilot_name(hb, self.autopilot_version)
-        self.autopilot = who
+        # who it is, from what it sends: AUTOPILOT_VERSION (REQUEST_MESSAGE, alternating with the
+        # legacy REQUEST_AUTOPILOT_CAPABILITIES as MAVSDK does), re-sent until it comes
+        version, asked = link.fetch_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                            alternates=(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,))  # fmt: skip
+        self.autopilot_version = version
+        ident = self.identity = identify(hb, version, asked)
+        who = self.autopilot = ident.name
         if who not in SEQUENCES:
-            raise PilotError(f"{who} is not an autopilot the pilot knows (PX4, ArduCopter, arsquad sim)")
+            raise PilotError(f"{ident.label} is not an autopilot the pilot knows (PX4, ArduCopter, arsquad sim)")
         self.sequence = SEQUENCES[who](link)
         link.dispatch(hb)  # its mode, in the sequence's terms
-        if self.policy.control not in controls:
-            why = WHY_NO_MOTORS.get(who, "")
-            raise PilotError(
-                f"the policy's control level {self.policy.control!r} cannot be flown on {who} "
-                f"(it takes {', '.join(controls)}{'; ' + why if why else ''})"
-            )
+        refusal = ident.refusal(self.policy.control)
+        if refusal:
+            raise PilotError(refusal)
+        if not ident.confirmed:
+            link.event(f"AUTOPILOT_VERSION never came ({asked}): flying {who}'s sequence on the heartbeat's word "
+                       f"(autopilot {hb.autopilot}); which {ident.family} autopilot this is stays unconfirmed", "WARN")  # fmt: skip
         interval_us = int(round(1e6 / self.policy.control_rate_hz))
         streams = [(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us),
                    (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, interval_us),
@@ -181,13 +194,48 @@ class Pilot:
         if who == "arsquad sim":  # its ACTUATOR_OUTPUT_STATUS carries the rotor speeds
             streams.append((mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, interval_us))
         for msg_id, us in streams:
-            result = link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, us)
-            if result != mavlink.MAV_RESULT_ACCEPTED:
-                raise PilotError(f"autopilot refused the stream of message {msg_id} at {1e6 / us:g} Hz")
+            link.request_stream(msg_id, us)
         self.sequence.wait_ready(self.config.takeoff_timeout_s)  # ArduCopter: its position only then
         link.wait_for(lambda: link.fresh(1.0), 3.0, "fresh LOCAL_POSITION_NED and ATTITUDE_QUATERNION")
-        self.lockstep = link.read_param("SIM_LOCKSTEP") == 1.0
-        link.event(f"connected to {who} (system {link.target[0]}), {'lockstep' if self.lockstep else 'real time'}")
+        self._check_policy_streams(interval_us)
+        self.lockstep = self._lockstep()
+        link.event(f"connected to {ident.label} (system {link.target[0]}), {'lockstep' if self.lockstep else 'real time'}")
+
+    def _lockstep(self) -> bool:
+        """Whether the autopilot steps time per setpoint: arsquad's SIM_LOCKSTEP. Only arsquad's
+        vehicle has it (PX4's lockstep is with its simulator, not with API clients), so it is read
+        where the autopilot is, or may be, arsquad's; arsquad's own must answer."""
+        link, ident = self.link, self.identity
+        if ident.name != "arsquad sim" and (ident.confirmed or ident.family != "PX4"):
+            return False
+        value = link.read_param("SIM_LOCKSTEP")
+        if value is None and ident.name == "arsquad sim":
+            raise PilotError(f"arsquad's vehicle did not answer for SIM_LOCKSTEP within {link.retry.total_s:g} s "
+                             "(lockstep or real time is unknown)")  # fmt: skip
+        return value == 1.0
+
+    def _check_policy_streams(self, interval_us: int, window_s: float = 0.5, tries: int = 3) -> None:
+        """Position and attitude arrive at the control rate (their shortest time_boot_ms gap over
+        window_s at most 1.5 intervals), else their stream is asked for again, `tries` times: an
+        ACK cannot say which SET_MESSAGE_INTERVAL it answers (requests module docstring)."""
+        link = self.link
+        kinds = {"LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                 "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION}  # fmt: skip
+        for _ in range(tries):
+            times: dict[str, set] = {k: set() for k in kinds}
+            end = time.monotonic() + window_s
+            while time.monotonic() < end:
+                for msg in link.pump(min(0.02, max(0.0, end - time.monotonic()))):
+                    if msg.get_type() in times and msg.get_srcSystem() == link.target[0]:
+                        times[msg.get_type()].add(msg.time_boot_ms)
+            gaps = {k: min(np.diff(sorted(t)), default=math.inf) / 1000.0 for k, t in times.items()}
+            slow = [k for k, gap in gaps.items() if gap > 1.5 * interval_us * 1e-6]
+            if not slow:
+                return
+            for k in slow:
+                link.request_stream(kinds[k], interval_us)
+        raise PilotError(f"{', '.join(slow)} not arriving at {1e6 / interval_us:g} Hz after {tries} requests "
+                         f"(shortest gaps {', '.join(f'{gaps[k] * 1e3:.0f} ms' for k in slow)})")  # fmt: skip
 
     @property
     def yaw_hold(self) -> bool:
@@ -219,6 +267,7 @@ class Pilot:
         if self.yaw_hold and self.policy.control == "ctbr":
             action = np.array([action[0], action[1], action[2], 0.0])
         msg = setpoint_message(action, self.policy.control, self.params, t_ms, *self.link.target, self.thrust_scale)
+        self._last_setpoint, self._last_sent_s = msg, time.monotonic()
         return self.link.write(msg)
 
     def fly_policy(self) -> tuple[str, Trace]:
@@ -263,6 +312,7 @@ class Pilot:
         if self.on_step is not None:
             self.on_step(link.latest_time_s(), state[0], None, None)
         self.latencies, self.send_latencies = [], []
+        self.setpoint_resends = 0
         self._received_at = None  # the first action answers no fresh telemetry: no latency
         reason = "duration"
         try:
@@ -306,7 +356,10 @@ class Pilot:
         link = self.link
         name = self.sequence.hover_thrust_param
         if self.autopilot != "PX4":
-            return link.read_param(name), name
+            value = link.read_param(name)
+            if value is None:
+                link.event(f"no answer for {name}: thrust not scaled", "WARN")
+            return value, name
         interval_us = int(round(1e6 / self.policy.control_rate_hz))
         link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, interval_us)
         samples: dict[int, float] = {}
@@ -326,18 +379,27 @@ class Pilot:
         return float(np.mean(list(samples.values()))), f"mean thrust setpoint of the hold over {HOVER_SAMPLE_S:g} s"
 
     def _request_current_telemetry(self) -> None:
-        """REQUEST_MESSAGE the telemetry of now: in lockstep, time stands still until the first
-        setpoint, and the policy's first action must answer the state it starts from."""
+        """REQUEST_MESSAGE the telemetry of now, re-sent on the retry schedule for what has not
+        come: in lockstep, time stands still until the first setpoint, and the policy's first
+        action must answer the state it starts from."""
         link = self.link
         kinds = {"LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION}  # fmt: skip
         if self.autopilot == "arsquad sim":
             kinds["ACTUATOR_OUTPUT_STATUS"] = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
         before = {k: link.arrivals.get(k, 0) for k in kinds}
-        for msg_id in kinds.values():
-            link.request_message(msg_id)
-        link.wait_for(lambda: all(link.arrivals.get(k, 0) > n for k, n in before.items()), 2.0,
-                      "the telemetry of the OFFBOARD start")  # fmt: skip
+        missing = lambda: [k for k, n in before.items() if link.arrivals.get(k, 0) <= n]  # noqa: E731
+        req = Request(link.retry, time.monotonic())
+        while missing():
+            now = time.monotonic()
+            if req.expired(now):
+                raise PilotError(f"no {', '.join(missing())} after {link.retry.describe(req.tries)} "
+                                 "of REQUEST_MESSAGE at the OFFBOARD start")  # fmt: skip
+            if req.due(now):
+                req.sent()
+                for k in missing():
+                    link.request_message(kinds[k])
+            link.pump(min(0.02, max(0.0, req.next_event_s() - time.monotonic())))
 
     def _wait_new_telemetry(self, lpn_prev_ms: int, aq_prev_ms: int) -> None:
         """Until both position and attitude are newer than those of the last step (one control
@@ -352,6 +414,12 @@ class Pilot:
                 self._received_at = time.perf_counter()
                 return
             now = time.monotonic()
+            if self.lockstep and self._last_setpoint is not None and now - self._last_sent_s >= self.config.lockstep_resend_s:
+                # the same message, the same time stamp: the vehicle steps on it once, and
+                # answers a repeat with the step's telemetry again (bridge/autopilot/offboard.py)
+                link.write(self._last_setpoint)
+                self._last_sent_s = now
+                self.setpoint_resends += 1
             if now - link.last_heartbeat_s > limits.heartbeat_timeout_s:
                 raise PilotError(f"heartbeat lost: none for {now - link.last_heartbeat_s:.1f} s")
             if now >= end:
@@ -365,19 +433,29 @@ class Pilot:
         if tripped:
             self.link.event(f"safety: {reason}", "WARN")
         c = self.config
-        return self.sequence.hand_back(tripped, c.limits.on_trip, c.land_after, c.land_timeout_s)
+        try:
+            return self.sequence.hand_back(tripped, c.limits.on_trip, c.land_after, c.land_timeout_s)
+        except PilotError as exc:  # e.g. no ACK through a dead link: say so, report what is known
+            self.link.event(f"hand-back: {exc}", "ERROR")
+            return False, not self.link.armed
 
     def fly(self) -> FlightResult:
         """The whole flight; opens and closes the connection."""
         self.open()
         try:
-            self.connect_and_check()
-            self.arm_and_take_off()
-            reason, trace = self.fly_policy()
+            self.connect_and_check()  # an error here: nothing armed, nothing to hand back
+            try:
+                self.arm_and_take_off()
+                reason, trace = self.fly_policy()
+            except PilotError as exc:
+                if not self.link.armed:
+                    raise
+                reason, trace = str(exc), TraceRecorder().trace()  # armed, in the air maybe: hand back
             landed, disarmed = self.hand_back(reason)
             return FlightResult(reason, trace, self.success, self.events, landed, disarmed, self.lockstep,
                                 self.autopilot, list(self.latencies), self.thrust_scale,
-                                math.degrees(self.heading_offset_rad or 0.0))  # fmt: skip
+                                math.degrees(self.heading_offset_rad or 0.0), self.identity.confirmed,
+                                self.setpoint_resends)  # fmt: skip
         finally:
             try:
                 if self.link.conn is not None:

@@ -62,7 +62,9 @@ class Px4Sequence:
         """Arm, take off to start_up_m (ENU up, m) and wait for the steady hold there;
         state() gives the latest state row from telemetry."""
         link = self.link
-        link.set_param("MIS_TAKEOFF_ALT", start_up_m)
+        echoed = link.set_param("MIS_TAKEOFF_ALT", start_up_m)  # confirmed by its echo, or PilotError
+        if abs(echoed - start_up_m) > 0.01:
+            raise PilotError(f"autopilot kept MIS_TAKEOFF_ALT at {echoed:g} m (asked for {start_up_m:g} m)")
         result = link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         if result != mavlink.MAV_RESULT_ACCEPTED:
             raise PilotError(f"autopilot refused to arm (result {result})")

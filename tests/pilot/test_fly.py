@@ -2,6 +2,7 @@
 succeeds, safety trips hand back, a lost link is detected. Every wait is bounded."""
 
 import json
+import re
 import subprocess
 import sys
 import time
@@ -26,16 +27,34 @@ def quiet(*_):
     pass
 
 
-def test_lockstep_flight_reproduces_the_pure_sim_rollout():
-    """10 s under the x500 motors policy to a target 0.6 m off the start: every step within 1 cm."""
+LOSSY = ("--link-loss", "0.05", "--link-delay-ms", "5", "--link-jitter-ms", "2")
+
+
+@pytest.mark.parametrize("link", [(), (*LOSSY, "--link-seed", "3"), (*LOSSY, "--link-seed", "11")],
+                         ids=["lossless", "loss-5%-seed-3", "loss-5%-seed-11"])  # fmt: skip
+def test_lockstep_flight_reproduces_the_pure_sim_rollout(link):
+    """10 s under the x500 motors policy to a target 0.6 m off the start: every step within 1 cm,
+    also through 5 % loss each way (5 +- 2 ms): lost setpoints and lost steps are sent again, and
+    the vehicle steps once per setpoint however often it comes (issue 12, item 2)."""
     policy = load(POLICIES / "hover-x500-motors.yaml")
     params = load_vehicle("x500")
     task = load_task("hover", target_position_enu_m=(0.4, -0.3, 10.3), runtime_s=10.0)
     port = free_udp_port()
-    with sim_process(port, "--lockstep"):
+    t0 = time.monotonic()
+    with sim_process(port, "--lockstep", *link) as proc:
         config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=10.0, land_after=False)
         result = Pilot(policy, params, task, config, log=quiet).fly()
+    assert time.monotonic() - t0 < 120  # bounded: every wait in the pilot is
+    sim_output = proc.stdout.read()
     assert result.reason == "duration" and result.lockstep and result.autopilot == "arsquad sim"
+    assert result.autopilot_confirmed
+    if link:  # the loss really happened, and was repaired by repeats the vehicle did not step on
+        counts = re.search(r"sent (\d+) dropped, \d+ delayed; received (\d+) dropped", sim_output)
+        assert counts and int(counts[1]) > 0 and int(counts[2]) > 0, sim_output[-500:]
+        repeats = re.search(r"lockstep: (\d+) repeated setpoints not stepped again", sim_output)
+        assert result.setpoint_resends > 0 and repeats and int(repeats[1]) > 0, sim_output[-500:]
+    else:
+        assert result.setpoint_resends == 0
     flown = result.trace
     assert len(flown) == 501
     np.testing.assert_allclose(np.diff(flown.time_s), 0.02, atol=1.5e-3)  # one control period a step

@@ -39,7 +39,9 @@ def test_ctbr_policy_flies_px4_by_its_offboard_rules(px4):
     # PX4 refuses OFFBOARD without a running setpoint stream: the pilot streamed first
     assert not [e for e in px4.log if e[0] == "offboard_refused"]
     assert not [e for e in px4.log if e == ("dropped", "SET_ACTUATOR_CONTROL_TARGET")]
-    assert ("param_read", "SIM_LOCKSTEP") in px4.log  # asked, and rightly got no answer
+    # its AUTOPILOT_VERSION says PX4, which has no SIM_LOCKSTEP (its lockstep is with its
+    # simulator): not asked for (it would wait the whole retry time for no answer)
+    assert result.autopilot_confirmed and ("param_read", "SIM_LOCKSTEP") not in px4.log
     # every command got its ACK addressed to the pilot; none was unsupported
     assert px4.acks and all((sys_, comp) == (PILOT_SYSID, PILOT_COMPID) for _, _, sys_, comp in px4.acks)
     assert all(result_ == mavlink.MAV_RESULT_ACCEPTED for _, result_, _, _ in px4.acks)
