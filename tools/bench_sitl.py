@@ -153,32 +153,35 @@ def bench_ardupilot(vehicle: str = "x500", instance: int = 1, speedups=(5, 10, 2
 
 # ---- PX4 ----------------------------------------------------------------------------------------
 def bench_px4_simulator(vehicle: str = "x500", steps: int = 20000) -> float:
-    """Steps per second of `Px4Sim` alone (no sockets): messages out, PX4's answer in, one step."""
+    """Steps per second of the server's per-step work alone (no sockets): `Px4SimServer.step_frames`
+    (sensors, HIL_SENSOR/HIL_GPS/HIL_STATE_QUATERNION frames), `take` of PX4's answer (packed
+    beforehand), `Px4Sim.advance` (the dynamics step)."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from arsquad.sim.vehicle import load_vehicle
+    from bridge.sitl.mavlink_wire import Packer
     from bridge.sitl.px4_airframe import vehicle_motor_map
-    from bridge.sitl.px4_server import Px4Sim
+    from bridge.sitl.px4_server import STEP_US, Px4Sim, Px4SimServer
 
     params = load_vehicle(vehicle)
     sim = Px4Sim(params, vehicle_motor_map(params))
     sim.hil_state_interval_us = 5000  # as PX4 asks
-    packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    parser = mavlink.MAVLink(None)
+    server = Px4SimServer(sim)  # opens nothing
+    px4 = Packer(mavlink.MAVLink_hil_actuator_controls_message, 1, 1)
     hover = [params.hover_motor_command] * 4 + [0.0] * 12
+    warm = 200
+    answers = [px4.pack(k & 0xFF, (STEP_US * (k + 1), hover, 129, 1)) for k in range(warm + steps)]
 
-    def one_step() -> None:
-        b"".join(m.pack(packer) for m in sim.outgoing())
-        answer = mavlink.MAVLink_hil_actuator_controls_message(sim.t_us, hover, 129, 1).pack(packer)
-        for m in parser.parse_buffer(answer):
-            sim.receive(m)
+    def one_step(k: int) -> None:
+        server.step_frames()
+        server.take(answers[k])
         sim.advance()
 
-    for _ in range(200):  # compile and warm up
-        one_step()
+    for k in range(warm):  # compile and warm up
+        one_step(k)
     start = time.perf_counter()
-    for _ in range(steps):
-        one_step()
+    for k in range(warm, warm + steps):
+        one_step(k)
     return steps / (time.perf_counter() - start)
 
 

@@ -45,6 +45,7 @@ from arsquad.sim.layout import S
 from arsquad.sim.vehicle import VehicleParams
 from bridge.endpoints import Endpoint
 from bridge.messages import Truth, truth_ned_frd
+from bridge.sitl.step_truth import StepTruth
 
 # ---- servo packets (ArduPilot -> physics) ------------------------------------------------------
 MAGIC_16 = 18458
@@ -244,14 +245,15 @@ _REPLY = (
 )
 
 
-def encode_state_reply(time_s: float, truth: Truth, home_ned_m=np.zeros(3)) -> bytes:
+def encode_state_reply(time_s: float, truth, home_ned_m=(0.0, 0.0, 0.0)) -> bytes:
     """One JSON line (newline before and after, no spaces): timestamp s, imu.gyro rad/s and
     imu.accel_body (specific force) m/s^2 in body FRD, position m (NED, relative to home),
-    velocity m/s NED, quaternion wxyz body FRD -> NED."""
-    fields = np.concatenate(
-        [truth.rates_frd_rad_s, truth.specific_force_frd_m_s2, truth.p_ned_m - home_ned_m, truth.v_ned_m_s, truth.q_ned_frd]
-    )
-    return _REPLY.format(time_s, *fields.tolist()).encode()
+    velocity m/s NED, quaternion wxyz body FRD -> NED; `truth` a `Truth` or a `StepTruth`
+    (the same values), the text from one format string."""
+    (n, e, d), (hn, he, hd) = truth.p_ned_m, home_ned_m
+    return _REPLY.format(
+        time_s, *truth.rates_frd_rad_s, *truth.specific_force_frd_m_s2, n - hn, e - he, d - hd, *truth.v_ned_m_s, *truth.q_ned_frd
+    ).encode()
 
 
 # ---- the physics (stateful, no sockets) --------------------------------------------------------
@@ -271,7 +273,7 @@ class JsonPhysics:
         """Back on the ground at home, level, rotors still; simulated time 0."""
         self.state = dynamics.make_state(1)
         self.time_s = 0.0
-        self.accel_enu_m_s2 = np.zeros(3)
+        self.accel_enu_m_s2 = (0.0, 0.0, 0.0)  # over the last step, ENU m/s^2
         self.last_frame_count: int | None = None
         self._last_reply = b""
 
@@ -285,14 +287,15 @@ class JsonPhysics:
                 self.reset()
         dt_s = 1.0 / packet.frame_rate_hz
         command = pwm_to_motor_command(packet.pwm_us, self.mapping)[None, :]
-        before = self.state
-        self.state = dynamics.step(before, command, self.params, "motors", dt_s, 1)
-        self.accel_enu_m_s2 = (self.state[0, S.VEL] - before[0, S.VEL]) / dt_s
+        v0 = self.state[0, S.VEL].tolist()
+        self.state = dynamics.step(self.state, command, self.params, "motors", dt_s, 1)
+        v1 = self.state[0, S.VEL].tolist()
+        self.accel_enu_m_s2 = ((v1[0] - v0[0]) / dt_s, (v1[1] - v0[1]) / dt_s, (v1[2] - v0[2]) / dt_s)  # m/s^2, floats
         self.time_s += dt_s
         self.elapsed_s += dt_s
         self.frames += 1
         self.last_frame_count = packet.frame_count
-        self._last_reply = encode_state_reply(self.time_s, self.truth())
+        self._last_reply = encode_state_reply(self.time_s, self.step_truth())
         return self._last_reply
 
     def truth(self) -> Truth:
@@ -301,6 +304,10 @@ class JsonPhysics:
         return truth_ned_frd(
             round(self.time_s * 1e6), self.state[0], self.accel_enu_m_s2, p.gravity_m_s2, p.max_rotor_speed_rad_s
         )
+
+    def step_truth(self) -> StepTruth:
+        """`truth()` in floats (bridge.sitl.step_truth: the same values), what each reply reads."""
+        return StepTruth(round(self.time_s * 1e6), self.state[0], self.accel_enu_m_s2, self.params.gravity_m_s2)
 
 
 # ---- the UDP server (thin shell) ---------------------------------------------------------------
@@ -346,14 +353,17 @@ class JsonPhysicsServer:
         stepped until_sim_s simulated seconds (over restarts), or stop() (None: no such limit)."""
         sock = self.sock
         assert sock is not None, "open() first"
-        sock.settimeout(poll_s)
+        # a blocking recvfrom bounded by the kernel (SO_RCVTIMEO): one system call a packet, no poll()
+        sock.setblocking(True)
+        wait_s = max(poll_s, 1e-3)  # (a zero SO_RCVTIMEO would wait for ever)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", int(wait_s), int(wait_s % 1 * 1e6)))
         recv, send, answer, parse = sock.recvfrom, sock.sendto, self.physics.answer, parse_servo_packet
         physics = self.physics
         sim_limit = math.inf if until_sim_s is None else until_sim_s
         while (until_wall_s is None or time.monotonic() < until_wall_s) and not self._stopping and physics.elapsed_s < sim_limit:
             try:
                 data, peer = recv(512)
-            except socket.timeout:
+            except (BlockingIOError, TimeoutError):  # nothing within poll_s
                 continue
             try:
                 packet = parse(data)

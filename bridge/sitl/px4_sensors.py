@@ -80,24 +80,63 @@ def isa_temperature_c(alt_amsl_m: float) -> float:
     return ISA_SEA_LEVEL_C - ISA_LAPSE_K_PER_M * alt_amsl_m
 
 
-def imu_baro(truth: Truth, origin: geo.Origin, noise: SensorNoise, rng: np.random.Generator) -> ImuBaro:
-    """Accelerometer, gyroscope, magnetometer and barometer at the truth's time."""
-    n = rng.standard_normal(10)
+def imu_baro_values(truth, origin: geo.Origin, noise: SensorNoise, n) -> tuple:
+    """`imu_baro` in floats, the noise given: n, 10 standard normal draws (accel xyz, gyro xyz,
+    mag xyz, baro); `truth` a `Truth` or a `bridge.sitl.step_truth.StepTruth`. Returns
+    (time_us, accel xyz, gyro xyz, mag xyz, abs_pressure_hpa, pressure_alt_m, temperature_c)."""
+    fx, fy, fz = truth.specific_force_frd_m_s2
+    gx, gy, gz = truth.rates_frd_rad_s
+    mx, my, mz = truth.mag_frd_gauss
+    sa, sg, sm = noise.accel_m_s2, noise.gyro_rad_s, noise.mag_gauss
     alt = origin.alt_amsl_m - float(truth.p_ned_m[2])
     p = pressure_hpa(alt) + noise.baro_hpa * n[9]
-    return ImuBaro(
-        time_us=truth.time_us,
-        accel_frd_m_s2=truth.specific_force_frd_m_s2 + noise.accel_m_s2 * n[0:3],
-        gyro_frd_rad_s=truth.rates_frd_rad_s + noise.gyro_rad_s * n[3:6],
-        mag_frd_gauss=truth.mag_frd_gauss + noise.mag_gauss * n[6:9],
-        abs_pressure_hpa=p,
-        pressure_alt_m=isa_altitude_m(p),
-        temperature_c=isa_temperature_c(alt),
-    )
+    return (
+        truth.time_us,
+        fx + sa * n[0], fy + sa * n[1], fz + sa * n[2],
+        gx + sg * n[3], gy + sg * n[4], gz + sg * n[5],
+        mx + sm * n[6], my + sm * n[7], mz + sm * n[8],
+        p, isa_altitude_m(p), isa_temperature_c(alt),
+    )  # fmt: skip
 
 
-def gps_fix(truth: Truth, origin: geo.Origin, noise: SensorNoise, rng: np.random.Generator) -> GpsFix:
-    """GPS position (through `bridge.geo`) and NED velocity at the truth's time."""
+def imu_baro(truth: Truth, origin: geo.Origin, noise: SensorNoise, rng) -> ImuBaro:
+    """Accelerometer, gyroscope, magnetometer and barometer at the truth's time; rng a numpy
+    Generator or a `NormalStream` (10 draws)."""
+    v = imu_baro_values(truth, origin, noise, rng.standard_normal(10).tolist())
+    return ImuBaro(v[0], np.array(v[1:4]), np.array(v[4:7]), np.array(v[7:10]), v[10], v[11], v[12])
+
+
+class NormalStream:
+    """The standard normal draws of a seeded numpy Generator, drawn `block` at a time and handed
+    out in order: the same numbers as drawing each call's count from the generator directly
+    (numpy fills an array draw by draw), at a fraction of the cost of one small draw per call."""
+
+    def __init__(self, rng: np.random.Generator, block: int = 4096) -> None:
+        if block < 1:
+            raise ValueError(f"block must be >= 1, got {block}")
+        self.rng = rng
+        self.block = block
+        self._buf: list[float] = []
+        self._next = 0
+
+    def take(self, k: int) -> list[float]:
+        """The next k draws as floats."""
+        end = self._next + k
+        if end > len(self._buf):
+            self._buf = self._buf[self._next :] + self.rng.standard_normal(max(self.block, k)).tolist()
+            self._next, end = 0, k
+        out = self._buf[self._next : end]
+        self._next = end
+        return out
+
+    def standard_normal(self, k: int) -> np.ndarray:
+        """The next k draws as an array (numpy Generator's method, for one count)."""
+        return np.array(self.take(k))
+
+
+def gps_fix(truth: Truth, origin: geo.Origin, noise: SensorNoise, rng) -> GpsFix:
+    """GPS position (through `bridge.geo`) and NED velocity at the truth's time; rng a numpy
+    Generator or a `NormalStream` (6 draws)."""
     n = rng.standard_normal(6)
     sigma_p = np.array([noise.gps_horizontal_m, noise.gps_horizontal_m, noise.gps_vertical_m])
     p_ned = truth.p_ned_m + sigma_p * n[0:3]
