@@ -348,6 +348,8 @@ class Vehicle:
         else:
             counts = ", ".join(f"{k} {v}" for k, v in sorted(self.bad_input.items()))
             line = f"sysid {self.sysid}: bad input dropped: {counts}"
+        if self.commander.crash_reported:
+            line += "; crashed"
         if self.offboard.repeats:
             line += f"; lockstep: {self.offboard.repeats} repeated setpoints not stepped again"
         if self.link_settings is not None:

@@ -191,7 +191,10 @@ class AutopilotLink:
     def _drive(self, req, send, keep_alive=None, on_message=None) -> None:
         """Send `req`'s tries on its schedule (send(try_number)) and pump, handing every COMMAND_ACK
         to req.on_ack and every other message to on_message, until it is done, refused or expired.
-        keep_alive(), if given, runs about every 20 ms meanwhile."""
+        keep_alive(), if given, runs about every 20 ms meanwhile. What was already received
+        before the first try is dispatched first: it answers nothing of this request."""
+        while (msg := self.conn.recv_match(blocking=False)) is not None:
+            self.dispatch(msg)
         while True:
             now = time.monotonic()
             if req.due(now):

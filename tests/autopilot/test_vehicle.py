@@ -444,6 +444,70 @@ def test_lockstep_time_only_moves_with_setpoints_and_heartbeats_follow_it():
     assert veh.t_us - t == 3_000_000 and veh.bad_input["nan_setpoint"] == 1
 
 
+def stamped_rates_sp(t_ms, thrust, r=(0.0, 0.0, 0.0)):
+    """A rates setpoint answering the telemetry of time_boot_ms t_ms (as arsquad's pilot stamps it)."""
+    return mavlink.MAVLink_set_attitude_target_message(t_ms, 1, 1, RATES_ONLY, [1, 0, 0, 0], *r, thrust)
+
+
+def test_lockstep_steps_once_per_stamp_and_answers_a_repeat_with_the_steps_telemetry():
+    veh = hovering(lockstep=True)
+    veh.telemetry.set_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000)
+    into_offboard(veh, rates_sp(0.57))
+    now_ms = veh.t_us // 1000
+    out = send(veh, stamped_rates_sp(now_ms, 0.58))
+    t1 = veh.t_us
+    (lpn,) = [m for m in out if m.get_type() == "LOCAL_POSITION_NED"]
+    assert t1 // 1000 == now_ms + 20 and lpn.time_boot_ms == now_ms + 20
+    state = veh.state.copy()
+    # the same setpoint again (its step's telemetry was lost): no step, the same telemetry again
+    again = send(veh, stamped_rates_sp(now_ms, 0.58))
+    assert veh.t_us == t1 and np.array_equal(veh.state, state) and veh.offboard.repeats == 1
+    assert [m.get_type() for m in again] == [m.get_type() for m in out]
+    (lpn2,) = [m for m in again if m.get_type() == "LOCAL_POSITION_NED"]
+    assert lpn2.time_boot_ms == lpn.time_boot_ms and (lpn2.x, lpn2.z, lpn2.vz) == (lpn.x, lpn.z, lpn.vz)
+    # the next one steps; a late copy of an older one neither steps nor answers
+    send(veh, stamped_rates_sp(now_ms + 20, 0.58))
+    assert veh.t_us == t1 + 20_000
+    assert send(veh, stamped_rates_sp(now_ms, 0.58)) == [] and veh.t_us == t1 + 20_000 and veh.offboard.repeats == 2
+    # unstamped setpoints (time_boot_ms 0) step every time, as before
+    send(veh, rates_sp(0.58))
+    send(veh, rates_sp(0.58))
+    assert veh.t_us == t1 + 60_000
+
+
+def test_lockstep_through_scripted_loss_equals_the_lossless_run():
+    """A client that re-sends its setpoint whenever the telemetry does not come, with setpoints and
+    telemetry lost by a seeded script: the same states at every step as without loss."""
+
+    def fly(loss: float, seed: int):
+        rng = np.random.default_rng(seed)
+        veh = hovering(lockstep=True)
+        veh.telemetry.set_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000)
+        into_offboard(veh, rates_sp(0.57))
+        t_ms, states, resends = veh.t_us // 1000, [], 0
+        for k in range(100):
+            thrust = 0.57 + 0.01 * math.sin(0.3 * k)  # the action answers the step's telemetry
+            while True:
+                if rng.random() < loss:  # the setpoint lost on the way
+                    resends += 1
+                    continue
+                out = send(veh, stamped_rates_sp(t_ms, thrust, (0.0, 0.02 * math.cos(0.2 * k), 0.0)))
+                lpn = [m for m in out if m.get_type() == "LOCAL_POSITION_NED"]
+                if not lpn or rng.random() < loss:  # the telemetry lost on the way back
+                    resends += 1
+                    continue
+                break
+            assert lpn[-1].time_boot_ms == t_ms + 20  # one step on, whatever was lost
+            t_ms = lpn[-1].time_boot_ms
+            states.append(veh.state.copy())
+        return np.array(states), resends
+
+    clean, none = fly(0.0, 0)
+    lossy, resends = fly(0.3, 5)
+    assert none == 0 and resends > 20
+    np.testing.assert_array_equal(lossy, clean)
+
+
 # ---- parameters change behaviour ----------------------------------------------------------------------
 def test_param_protocol_and_int32():
     veh = make_vehicle()
