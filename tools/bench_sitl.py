@@ -3,8 +3,9 @@
     python tools/bench_sitl.py [--only ardupilot|px4|policies] [--vehicle x500] [--instance 1] [--px4-instance 1]
 
 px4 (`bench_px4`): PX4 SITL over simulator_mavlink, lockstep at 250 Hz (4 ms steps).
-  1. The simulator alone: `Px4Sim` in a loop (sensor model, HIL_SENSOR/HIL_GPS/HIL_STATE_QUATERNION
-     packing, HIL_ACTUATOR_CONTROLS decoding, dynamics step), steps per second of one core.
+  1. The simulator alone: the server's per-step work in a loop without sockets
+     (`Px4SimServer.step_frames`: sensor model, HIL_SENSOR/HIL_GPS/HIL_STATE_QUATERNION frames;
+     `take`: HIL_ACTUATOR_CONTROLS decoding; `Px4Sim.advance`: dynamics step), steps per second.
   2. Lockstep with PX4's own process: PX4 started by `Px4Process`, the server in this process (no
      MAVLink client here, nothing else competing for this interpreter), --speed 0: steps per
      second once PX4 answers every step (after its boot), and the CPU each process used. Target:
@@ -26,11 +27,20 @@ frames per simulated second.
      every reply, so a speedup above what the loop sustains only runs it flat out), and wall time
      from start to armed and to 10 m, and the CPU each process used (share of one core) over
      that time: which side limits the loop. Target: at least 5x real time.
+  3. What the machine allows, for comparison (`bench_ardupilot_limits`, --speedup 100, 8 s wall
+     each): ArduCopter on its built-in physics (`--model quad`, copter.parm), and ArduCopter on
+     a JSON responder that does no physics (`--serve-null-json`, its own process: every packet
+     answered at once with the state at rest): the loop's floor with a Python responder.
 policies (`bench_policies`): the hover RMS of each shipped ctbr policy on each autopilot: the four
 flights of tests/pilot/real_flights.py (PX4 on arsquad's x500, PX4 SIH, ArduCopter on arsquad's
 x500, ArduCopter's quad), each `arsquad fly` for 10 s at its case's speed-up; printed per flight:
 RMS and largest position error (m), the end of the flight, thrust scale and steps.
 Figures taken while other work runs on the machine are noisy; say so when quoting them.
+
+Before the cheap per-step path (bridge/sitl/README.md, "Lockstep speed"), on an idle machine
+(2026-12-15): PX4 lockstep 2,133 steps/s = 8.5x real time (server 62 %, PX4 64 % of a core);
+ArduCopter whole loop 3,886 frames/s = 3.2x (physics alone 16,145 frames/s = 13.5x). The
+output repeats these as "before" beside each figure taken now.
 """
 
 from __future__ import annotations
@@ -50,6 +60,11 @@ ARDUCOPTER = ROOT.parent / "shared" / "autopilots" / "ardupilot" / "arducopter"
 ARDUPILOT_FRAME_RATE_HZ = 1200
 PX4 = ROOT.parent / "shared" / "autopilots" / "px4" / "bin" / "px4"
 PX4_STEP_RATE_HZ = 250
+BEFORE = {  # idle-machine figures before the per-step path was made cheap (module doc)
+    "px4_lockstep": "2,133 steps/s = 8.5x",
+    "ardupilot_loop": "3,886 frames/s = 3.2x at --speedup 5",
+    "ardupilot_physics": "16,145 frames/s = 13.5x",
+}
 
 
 def bench_ardupilot_physics(vehicle: str = "x500", frames: int = 20000) -> float:
@@ -132,7 +147,8 @@ def bench_ardupilot_flight(binary: Path, vehicle: str, instance: int, speedup: f
 def bench_ardupilot(vehicle: str = "x500", instance: int = 1, speedups=(5, 10, 20, 100), binary: Path | None = None) -> list[dict]:
     """Print and return the ArduPilot figures (module doc)."""
     fps = bench_ardupilot_physics(vehicle)
-    print(f"ardupilot: physics alone {fps:,.0f} frames/s = {fps / ARDUPILOT_FRAME_RATE_HZ:.1f}x real time at 1200 Hz")
+    print(f"ardupilot: physics alone {fps:,.0f} frames/s = {fps / ARDUPILOT_FRAME_RATE_HZ:.1f}x real time at 1200 Hz"
+          f" (before, idle: {BEFORE['ardupilot_physics']})")  # fmt: skip
     binary = Path(os.environ.get("ARSQUAD_ARDUCOPTER", binary or ARDUCOPTER))
     if not binary.is_file():
         print(f"ardupilot: {binary} not found (set ARSQUAD_ARDUCOPTER); flight figures skipped")
@@ -145,10 +161,112 @@ def bench_ardupilot(vehicle: str = "x500", instance: int = 1, speedups=(5, 10, 2
             f"ardupilot --speedup {speedup:g}: {r['frames_per_s']:,.0f} frames/s = {r['real_time_factor']:.1f}x real time"
             f" (ArduCopter included; CPU: physics {r['physics_cpu_share']:.0%}, ArduCopter {r['arducopter_cpu_share']:.0%} of a core);"
             f" wall from start: pre-arm {r['prearm_wall_s']:.1f} s, armed {r['armed_wall_s']:.1f} s,"
-            f" 10 m {r['at_10m_wall_s']:.1f} s",
+            f" 10 m {r['at_10m_wall_s']:.1f} s (before, idle: {BEFORE['ardupilot_loop']})",
+            flush=True,
+        )
+    lim = bench_ardupilot_limits(binary, instance)
+    for name, what in (("builtin", "its built-in physics (--model quad)"), ("null_json", "a JSON responder that does no physics")):
+        r = lim[name]
+        print(
+            f"ardupilot limits, --speedup 100, ArduCopter on {what}: {r['frames_per_s']:,.0f} frames/s ="
+            f" {r['real_time_factor']:.1f}x real time (CPU: ArduCopter {r['arducopter_cpu_share']:.0%}"
+            + (f", responder {r['physics_cpu_share']:.0%}" if name == "null_json" else "") + " of a core)",
             flush=True,
         )
     return rows
+
+
+def serve_null_json(port: int, duration_s: float) -> None:
+    """A JSON "physics" that does no physics: every servo packet answered at once with the state
+    at rest on the ground (the time advancing one frame per new frame_count), for the loop's
+    floor: ArduCopter and a Python UDP responder with nothing to compute. Runs in its own process
+    (`--serve-null-json PORT`): a client in the same interpreter would share its GIL."""
+    import socket
+    import struct
+
+    line = '\n{{"timestamp":{:.9f},"imu":{{"gyro":[0,0,0],"accel_body":[0,0,-9.80665]}},' \
+           '"position":[0,0,0],"velocity":[0,0,0],"quaternion":[1,0,0,0]}}\n'  # fmt: skip
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", 0, 200_000))
+    end = time.monotonic() + duration_s
+    last, t, reply = None, 0.0, b""
+    while time.monotonic() < end:
+        try:
+            data, peer = sock.recvfrom(512)
+        except (BlockingIOError, TimeoutError):
+            continue
+        rate, count = struct.unpack_from("<HI", data, 2)
+        if count != last:
+            last, t = count, t + 1.0 / rate
+            reply = line.format(t).encode()
+        sock.sendto(reply, peer)
+
+
+def _arducopter_rate(cmd: list[str], folder: Path, instance: int, wall_s: float, other_pid: int | None) -> dict:
+    """Start ArduCopter (`cmd`, in `folder`), connect a client (SITL time starts then), and measure
+    simulated over wall time from ATTITUDE's time_boot_ms over `wall_s` after the first one;
+    CPU shares of ArduCopter and of `other_pid` (its physics) over that time."""
+    from bridge.sitl import ardupilot as ap
+    from tests.sitl.ardupilot_side import ArduCopterClient
+
+    log = open(folder / "arducopter.log", "wb")
+    copter = subprocess.Popen(cmd, cwd=folder, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    client = None
+    try:
+        client = ArduCopterClient(ap.mavlink_port(instance))
+        client.wait(lambda: "HEARTBEAT" in client.last, 30.0, "HEARTBEAT")
+        client.request_streams()
+        client.wait(lambda: "ATTITUDE" in client.last, 30.0, "ATTITUDE")
+        client.pump(1.0)  # past the start
+        t0, w0 = client.last["ATTITUDE"].time_boot_ms / 1000.0, time.monotonic()
+        c0 = (_cpu_s(copter.pid), _cpu_s(other_pid) if other_pid else 0.0)
+        client.pump(wall_s)
+        sim_s, wall = client.last["ATTITUDE"].time_boot_ms / 1000.0 - t0, time.monotonic() - w0
+        cpu = (_cpu_s(copter.pid) - c0[0], (_cpu_s(other_pid) - c0[1]) if other_pid else 0.0)
+    finally:
+        if client is not None:
+            client.close()
+        os.kill(copter.pid, signal.SIGTERM)
+        try:
+            copter.wait(10)
+        except subprocess.TimeoutExpired:
+            os.kill(copter.pid, signal.SIGKILL)
+            copter.wait(10)
+        log.close()
+    return {"real_time_factor": sim_s / wall, "frames_per_s": sim_s / wall * ARDUPILOT_FRAME_RATE_HZ,
+            "arducopter_cpu_share": cpu[0] / wall, "physics_cpu_share": cpu[1] / wall}  # fmt: skip
+
+
+def bench_ardupilot_limits(binary: Path, instance: int, speedup: float = 100.0, wall_s: float = 8.0) -> dict:
+    """What this machine allows, for comparison (module doc): ArduCopter with its built-in physics
+    (`--model quad`, copter.parm) and ArduCopter on the null JSON responder, at `speedup`."""
+    import shutil
+    import tempfile
+
+    from bridge.sitl import ardupilot as ap
+
+    out = {}
+    folder = Path(tempfile.mkdtemp(prefix=f"arsquad-bench-arducopter-{instance}-"))
+    try:
+        common = ["--speedup", f"{speedup:g}", "-I", str(instance), "-w", "--home", ap.home_argument()]
+        out["builtin"] = _arducopter_rate(
+            [str(binary), "--model", "quad", "--defaults", str(binary.parent / "copter.parm"), *common], folder, instance, wall_s, None
+        )
+        null = subprocess.Popen([sys.executable, __file__, "--serve-null-json", str(ap.json_port(instance)), "--duration", str(wall_s + 40)],
+                                cwd=ROOT, stdin=subprocess.DEVNULL)  # fmt: skip
+        try:
+            time.sleep(1.0)  # bound before ArduCopter sends
+            x_frame = [str(binary.parent / "copter.parm"), str(binary.parent / "copter-X.parm")]
+            out["null_json"] = _arducopter_rate(
+                [str(binary), "--model", "JSON:127.0.0.1", "--defaults", ",".join(x_frame), *common], folder, instance, wall_s, null.pid
+            )
+        finally:
+            os.kill(null.pid, signal.SIGTERM)
+            null.wait(10)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return out
 
 
 # ---- PX4 ----------------------------------------------------------------------------------------
@@ -255,7 +373,7 @@ def bench_px4(vehicle: str = "x500", instance: int = 1, binary: Path | None = No
     print(
         f"px4 lockstep --speed 0: {lock['steps_per_s']:,.0f} steps/s = {lock['real_time_factor']:.1f}x real time"
         f" (PX4 included; CPU: server {lock['server_cpu_share']:.0%}, PX4 {lock['px4_cpu_share']:.0%} of a core;"
-        f" {lock['timeouts']} lockstep timeouts)",
+        f" {lock['timeouts']} lockstep timeouts; before, idle: {BEFORE['px4_lockstep']})",
         flush=True,
     )
     flight = bench_px4_flight(binary, vehicle, instance)
@@ -301,7 +419,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--instance", type=int, default=1, help="ArduCopter instance (-I N)")
     parser.add_argument("--speedup", type=float, action="append", help="ArduCopter --speedup (repeatable)")
     parser.add_argument("--px4-instance", type=int, default=1, help="PX4 instance (-i N)")
+    parser.add_argument("--serve-null-json", type=int, metavar="PORT", help=argparse.SUPPRESS)  # bench_ardupilot_limits
+    parser.add_argument("--duration", type=float, default=60.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.serve_null_json:
+        serve_null_json(args.serve_null_json, args.duration)
+        return 0
     if args.only in (None, "px4"):
         bench_px4(args.vehicle, args.px4_instance)
     if args.only in (None, "ardupilot"):
