@@ -1,7 +1,8 @@
 """Link emulation (`arsquad sim --link-loss --link-delay-ms --link-jitter-ms --link-seed`): the
 pure LinkEmulator (loss within binomial bounds, the uniform delay distribution, seeded
 determinism, the zero-settings identity, TCP order) and `arsquad sim` over real sockets with a
-pymavlink client measuring loss and round-trip delay with PINGs; lockstep with loss never hangs."""
+pymavlink client measuring loss and round-trip delay with PINGs; lockstep with loss never hangs
+and never steps twice on one setpoint."""
 
 from __future__ import annotations
 
@@ -161,26 +162,27 @@ def test_sim_with_link_loss_and_delay_measured_by_a_client():
     assert sent > n and _binomial_ok(counts["sent_dropped"], sent, loss)
 
 
-def test_lockstep_with_loss_does_not_hang():
-    """`--lockstep` with loss (issue 12 item 2 is not done): a lost setpoint or a lost step's
-    telemetry leaves time standing still until the next setpoint, so a client that waits a
-    bounded time and re-sends keeps the flight going; the vehicle itself never blocks."""
+def test_lockstep_with_loss_does_not_hang_nor_step_twice():
+    """`--lockstep` with 10 % loss: a client that waits a bounded time and re-sends its setpoint,
+    stamped with the time_boot_ms of the telemetry it answers, keeps the flight going; the vehicle
+    steps once per stamp (a repeat is answered with the step's telemetry again), so time moves one
+    control period per step, never two (issue 12, item 2); the vehicle itself never blocks."""
     port = free_ports(1)
     thrust = 0.5 + 0.0625
     args = ("--mavlink", f"udpout:127.0.0.1:{port}", "--lockstep", "--control-period", "0.01", "--start-task", "hover",
             "--link-loss", "0.1", "--link-seed", "1")  # fmt: skip
-    with subprocess_vehicle(*args):
+    with subprocess_vehicle(*args) as p:
         gcs = GroundStation(port)
         try:
             gcs.wait("HEARTBEAT", 10.0)
             for _ in range(5):  # commands are lost too: retry until the mode and arming show
                 gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 32, 10000, 0, 0, 0, 0, 0)
                 time.sleep(0.05)
-            sp = lambda: gcs.mav.set_attitude_target_send(0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, thrust)  # noqa: E731
+            sp = lambda t_ms: gcs.mav.set_attitude_target_send(t_ms, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, thrust)  # noqa: E731
             accepted = set()  # OFFBOARD, then arming (both ACKs seen: the vehicle steps per setpoint now)
             end = time.monotonic() + 20.0
             while time.monotonic() < end and len(accepted) < 2:
-                sp()
+                sp(0)
                 cmd = mavlink.MAV_CMD_DO_SET_MODE if not accepted else mavlink.MAV_CMD_COMPONENT_ARM_DISARM
                 params = (1, 6, 0) if cmd == mavlink.MAV_CMD_DO_SET_MODE else (1, 0, 0)
                 gcs.mav.command_long_send(1, 1, cmd, 0, *params, 0, 0, 0, 0)
@@ -188,21 +190,42 @@ def test_lockstep_with_loss_does_not_hang():
                 if ack is not None and ack.command == cmd and ack.result == mavlink.MAV_RESULT_ACCEPTED:
                     accepted.add(cmd)
             assert len(accepted) == 2, f"never armed in OFFBOARD through the lossy link: {accepted}"
-            gcs.drain()
-            steps, resends, times = 0, 0, []
+            quiet_until = time.monotonic() + 5.0  # the unstamped steps above all answered: silence
+            while gcs.collect(0.3, "LOCAL_POSITION_NED") and time.monotonic() < quiet_until:
+                pass
+            first, unstamped = None, 0
+            for _ in range(20):  # one unstamped step (again if it or its answer was lost): a known time
+                sp(0)
+                unstamped += 1
+                got = gcs.collect(0.3, "LOCAL_POSITION_NED")
+                if got:
+                    first = got[-1]
+                    break
+            assert first is not None
+            times, resends, repeats_seen, stamps = [first.time_boot_ms], 0, 0, set()
             t_start = time.monotonic()
-            while steps < 200 and time.monotonic() - t_start < 30.0:
-                sp()
+            while len(times) < 201 and time.monotonic() - t_start < 30.0:
+                sp(times[-1])  # answers the latest telemetry; the same again after a loss
+                stamps.add(times[-1])
                 lpn = gcs.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.1)
                 if lpn is None:
-                    resends += 1  # lost one way or the other: send again (may step twice, item 2)
+                    resends += 1  # lost one way or the other: send the same again
                     continue
-                steps += 1
+                if lpn.time_boot_ms == times[-1]:
+                    repeats_seen += 1  # a repeat's answer, or a late copy
+                    continue
                 times.append(lpn.time_boot_ms)
         finally:
             gcs.close()
-    assert steps == 200, (steps, resends)  # it kept going: bounded waits, no stall
-    assert resends > 0 and np.all(np.diff(times) > 0)  # losses happened; time only moves forward
+    assert len(times) == 201, (len(times), resends)  # it kept going: bounded waits, no stall
+    steps = np.diff(times)
+    assert resends > 0 and np.all(steps >= 10) and np.all(steps % 10 == 0)
+    # one control period per stamp, never two: time moved no further than the stamps that went out
+    # (and the unstamped steps of the start, whose answers a busy machine may bring late)
+    assert (times[-1] - times[0]) // 10 <= len(stamps) + unstamped, (times[-1] - times[0], len(stamps), unstamped)
+    assert np.mean(steps == 10) > 0.8
+    m = re.search(r"lockstep: (\d+) repeated setpoints not stepped again", p.output)
+    assert m and int(m[1]) > 0, p.output[-400:]
 
 
 def test_tcp_link_is_delayed_in_order_never_lost():

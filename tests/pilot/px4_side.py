@@ -41,9 +41,12 @@ SUB_TAKEOFF, SUB_LOITER, SUB_LAND = 2, 3, 6
 
 
 class Px4Side(threading.Thread):
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, sends_version: bool = True) -> None:
+        """sends_version False: REQUEST_MESSAGE for AUTOPILOT_VERSION is ACKed but never answered
+        (an autopilot, or a link, that never delivers it)."""
         super().__init__(daemon=True)
         self.port = port
+        self.sends_version = sends_version
         self.stop_event = threading.Event()
         self.params = load_vehicle("x500")
         self.state = dynamics.make_state(1)
@@ -186,8 +189,10 @@ class Px4Side(threading.Thread):
         c = msg.command
         if c == mavlink.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._ack(msg, mavlink.MAV_RESULT_ACCEPTED)
-            self.conn.mav.autopilot_version_send(0xFFFF, 0x010E00FF, 0, 0, 0, list(b"a3c8e1f2"), [0] * 8, [0] * 8,
-                                                 PX4_VENDOR_ID, 0x0011, 0, [0] * 18)  # fmt: skip
+            self.log.append(("version_requested", self.sends_version))
+            if self.sends_version:
+                self.conn.mav.autopilot_version_send(0xFFFF, 0x010E00FF, 0, 0, 0, list(b"a3c8e1f2"), [0] * 8, [0] * 8,
+                                                     PX4_VENDOR_ID, 0x0011, 0, [0] * 18)  # fmt: skip
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             names = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
                      mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION",
