@@ -40,6 +40,10 @@ _OBS = O.SIZE
 # handful of episodes; tools/bench_train.py --crossover measures it (on the busy 2-core machine
 # it was measured on, the second core was rarely free below 256 episodes)
 PARALLEL_MIN_EPISODES = 16
+# blocks per thread a fused rollout is cut into: episodes of one batch end at different steps (an
+# early crash is cheap), so two halves load two threads unevenly; the threads take smaller blocks
+# as they come free (tools/bench_train.py --crossover measures it)
+BLOCKS_PER_THREAD = 4
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
@@ -178,7 +182,7 @@ def rollout_linear(
     shared += (tr_state, tr_action[:, 1:], tr_reward[:, 1:])
     rows = (state, past, episodes.delay_steps, mem, policy_of, trace_slot, seen, returns, steps, flags, rms, final_err)
     with np.errstate(invalid="ignore", divide="ignore"):
-        bad = dynamics.run_in_blocks(_rollout_block, n, PARALLEL_MIN_EPISODES, rows, shared)
+        bad = dynamics.run_in_blocks(_rollout_block, n, PARALLEL_MIN_EPISODES, rows, shared, BLOCKS_PER_THREAD)
     if any(b >= 0 for b in bad):
         raise ValueError("actions must be finite (got NaN or inf)")
     dt_s = spec.task.control_dt_s

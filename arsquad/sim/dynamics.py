@@ -70,6 +70,7 @@ _S_ROTORS0 = S.ROTORS0
 _S_VEL = S.VEL
 _S_VEL0 = S.VEL0
 _NC = S.N_CONTINUOUS
+_NB = S.ROTORS0  # the rigid body: position, velocity, quaternion, body rates (what RK4 advances)
 # rows of advance_row's work array (new_work)
 _W_K1, _W_K2, _W_K3, _W_K4, _W_TMP = 0, 1, 2, 3, 4  # RK4 stage derivatives, stage state (_NC)
 _W_CMD, _W_HALF, _W_END = 5, 6, 7  # rotor speed commands, lagged speeds at dt/2 and dt (4)
@@ -80,9 +81,9 @@ _PARALLEL_MIN_BATCH = 512  # below this, handing one control step to threads cos
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _derivative(xs, xr, p, ds, dr):
-    """Time derivative ds[dr] of the continuous state xs[xr] (the first 17 columns). Rotor
-    speeds are inputs here: the motor lag is integrated exactly by the caller, so their
-    derivative entries are 0. (Rows of 2-D arrays, not views: a view costs more than this.)"""
+    """Time derivative ds[dr] of the rigid body (the first _NB columns) in the continuous state
+    xs[xr]. Rotor speeds are inputs here: the motor lag is integrated exactly by the caller, so
+    they have no derivative. (Rows of 2-D arrays, not views: a view costs more than this.)"""
     qw, qx, qy, qz = xs[xr, _S_QUAT0], xs[xr, _S_QUAT0 + 1], xs[xr, _S_QUAT0 + 2], xs[xr, _S_QUAT0 + 3]
     # rotation body (FLU) -> world (ENU), from a unit quaternion
     r00 = 1 - 2 * (qy * qy + qz * qz)
@@ -106,6 +107,11 @@ def _derivative(xs, xr, p, ds, dr):
     c0, c1, c2 = p[_P_CT_POLY0], p[_P_CT_POLY0 + 1], p[_P_CT_POLY0 + 2]
     prop_d = p[_P_PROP_D]
     k_yaw = p[_P_K_YAW]
+    # every parameter read before the first store into ds (which might alias p for the compiler)
+    drag_x, drag_y, drag_z = p[_P_DRAG0], p[_P_DRAG0 + 1], p[_P_DRAG0 + 2]
+    inv_m = 1.0 / p[_P_MASS]
+    gravity = p[_P_GRAVITY]
+    ixx, iyy, izz = p[_P_INERTIA0], p[_P_INERTIA0 + 1], p[_P_INERTIA0 + 2]
     thrust = 0.0
     tau_x = 0.0
     tau_y = 0.0
@@ -132,26 +138,23 @@ def _derivative(xs, xr, p, ds, dr):
         tau_x += ry * t_i
         tau_y -= rx * t_i
         tau_z -= p[_P_ROTOR_SPIN0 + i] * k_yaw * t_i  # a CCW rotor drags the body clockwise
-        ds[dr, _S_ROTORS0 + i] = 0.0
 
     # body forces: rotor thrust along body z, quadratic drag per body axis
-    fbx = -p[_P_DRAG0] * abs(vbx) * vbx
-    fby = -p[_P_DRAG0 + 1] * abs(vby) * vby
-    fbz = thrust - p[_P_DRAG0 + 2] * abs(vbz) * vbz
-    inv_m = 1.0 / p[_P_MASS]
+    fbx = -drag_x * abs(vbx) * vbx
+    fby = -drag_y * abs(vby) * vby
+    fbz = thrust - drag_z * abs(vbz) * vbz
     ds[dr, _S_POS0] = vx
     ds[dr, _S_POS0 + 1] = vy
     ds[dr, _S_POS0 + 2] = vz
     ds[dr, _S_VEL0] = (r00 * fbx + r01 * fby + r02 * fbz) * inv_m
     ds[dr, _S_VEL0 + 1] = (r10 * fbx + r11 * fby + r12 * fbz) * inv_m
-    ds[dr, _S_VEL0 + 2] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_m - p[_P_GRAVITY]
+    ds[dr, _S_VEL0 + 2] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_m - gravity
     # quaternion kinematics: q_dot = 0.5 q (x) (0, w_body)
     ds[dr, _S_QUAT0] = -0.5 * (qx * wx + qy * wy + qz * wz)
     ds[dr, _S_QUAT0 + 1] = 0.5 * (qw * wx + qy * wz - qz * wy)
     ds[dr, _S_QUAT0 + 2] = 0.5 * (qw * wy - qx * wz + qz * wx)
     ds[dr, _S_QUAT0 + 3] = 0.5 * (qw * wz + qx * wy - qy * wx)
     # Euler's equations: J w_dot = tau - w x (J w)
-    ixx, iyy, izz = p[_P_INERTIA0], p[_P_INERTIA0 + 1], p[_P_INERTIA0 + 2]
     ds[dr, _S_RATES0] = (tau_x - (wy * izz * wz - wz * iyy * wy)) / ixx
     ds[dr, _S_RATES0 + 1] = (tau_y - (wz * ixx * wx - wx * izz * wz)) / iyy
     ds[dr, _S_RATES0 + 2] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) / izz
@@ -271,25 +274,25 @@ def advance_row(st, e, cmds, c, level, p, dt, n_steps, decay_up, decay_down, w):
                 st[e, _S_ROTORS0 + i] = w_cmd
             w[_W_HALF, i] = w_cmd + (w0 - w_cmd) * decay_half
             w[_W_END, i] = w_cmd + (w0 - w_cmd) * decay_half * decay_half
-        # RK4 over the rigid body (the first _NC columns), the rotor speeds of each stage taken
+        # RK4 over the rigid body (the first _NB columns), the rotor speeds of each stage taken
         # from the exact lag
         _derivative(st, e, p, w, _W_K1)
-        for j in range(_NC):
+        for j in range(_NB):
             w[_W_TMP, j] = st[e, j] + 0.5 * dt * w[_W_K1, j]
         for i in range(4):
             w[_W_TMP, _S_ROTORS0 + i] = w[_W_HALF, i]
         _derivative(w, _W_TMP, p, w, _W_K2)
-        for j in range(_NC):
+        for j in range(_NB):
             w[_W_TMP, j] = st[e, j] + 0.5 * dt * w[_W_K2, j]
         for i in range(4):
             w[_W_TMP, _S_ROTORS0 + i] = w[_W_HALF, i]
         _derivative(w, _W_TMP, p, w, _W_K3)
-        for j in range(_NC):
+        for j in range(_NB):
             w[_W_TMP, j] = st[e, j] + dt * w[_W_K3, j]
         for i in range(4):
             w[_W_TMP, _S_ROTORS0 + i] = w[_W_END, i]
         _derivative(w, _W_TMP, p, w, _W_K4)
-        for j in range(_NC):
+        for j in range(_NB):
             st[e, j] += dt / 6.0 * (w[_W_K1, j] + 2 * w[_W_K2, j] + 2 * w[_W_K3, j] + w[_W_K4, j])
         for i in range(4):
             st[e, _S_ROTORS0 + i] = w[_W_END, i]
@@ -328,10 +331,12 @@ def thread_count() -> int:
     return min(_CPU_COUNT, 8)
 
 
-def run_in_blocks(kernel, n: int, min_rows: int, row_arrays: tuple, shared: tuple) -> list:
-    """kernel(*[a[lo:hi] for a in row_arrays], *shared) over contiguous blocks of the n rows,
-    one block per thread when n >= min_rows (the kernel must release the GIL), else one call;
-    returns the kernel's results, block by block."""
+def run_in_blocks(kernel, n: int, min_rows: int, row_arrays: tuple, shared: tuple, blocks_per_thread: int = 1) -> list:
+    """kernel(*[a[lo:hi] for a in row_arrays], *shared) over contiguous blocks of the n rows, on
+    the threads when n >= min_rows (the kernel must release the GIL), else one call; returns the
+    kernel's results, block by block. blocks_per_thread > 1 cuts more blocks than threads, which
+    the threads take as they come free: rows of uneven cost (episodes that end early) then load
+    the threads evenly."""
     global _POOL
     if n < min_rows:
         return [kernel(*row_arrays, *shared)]
@@ -340,7 +345,8 @@ def run_in_blocks(kernel, n: int, min_rows: int, row_arrays: tuple, shared: tupl
         return [kernel(*row_arrays, *shared)]
     if _POOL is None or _POOL._max_workers < n_threads:
         _POOL = ThreadPoolExecutor(n_threads, thread_name_prefix="arsquad-sim")
-    bounds = [n * i // n_threads for i in range(n_threads + 1)]
+    n_blocks = min(n, n_threads * max(1, int(blocks_per_thread)))
+    bounds = [n * i // n_blocks for i in range(n_blocks + 1)]
     futures = [
         _POOL.submit(kernel, *[a[lo:hi] for a in row_arrays], *shared)
         for lo, hi in zip(bounds[:-1], bounds[1:])
