@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from gymnasium import spaces
 
+from arsquad.envs.kernels import clip_to_float32
 from arsquad.sim.control import ACTION_SIZE
 from arsquad.sim.vehicle import VehicleParams, load_vehicle
 from arsquad.tasks.config import TaskConfig, load_task
@@ -46,19 +46,11 @@ def observation_space(task: TaskConfig) -> spaces.Box:
     return spaces.Box(-high, high, dtype=np.float32)
 
 
-@numba.njit(cache=True)
-def _clip_to_float32(obs, low, high, out):
-    flat, lo, hi, dst = obs.reshape(-1), low.reshape(-1), high.reshape(-1), out.reshape(-1)
-    width = lo.size
-    for i in range(flat.size):
-        dst[i] = min(max(np.float32(flat[i]), lo[i % width]), hi[i % width])
-
-
 def to_space(obs: np.ndarray, space: spaces.Box) -> np.ndarray:
     """float32 observations (O.SIZE,) or (N, O.SIZE) clipped to the space's bounds."""
     obs = np.ascontiguousarray(obs, dtype=np.float64)
     out = np.empty(obs.shape, dtype=np.float32)
-    _clip_to_float32(obs, space.low, space.high, out)
+    clip_to_float32(obs.reshape(-1, obs.shape[-1]), space.low, space.high, out.reshape(-1, obs.shape[-1]))
     return out
 
 

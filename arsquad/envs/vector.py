@@ -1,7 +1,9 @@
-"""The native batched VectorEnv of the arsquad tasks: all N quadrotors in one dynamics call.
+"""The native batched VectorEnv of the arsquad tasks: all N quadrotors in one compiled call per step.
 
 Equal to N single QuadEnvs in gymnasium's SyncVectorEnv, step by step: sub-env i is seeded
-from seed + i, autoreset is NEXT_STEP, infos carry the same keys and `_key` masks.
+from seed + i, autoreset is NEXT_STEP, infos carry the same keys and `_key` masks. A step is one
+call of envs.kernels.step_block (autoreset, action, physics, task, float32 observation, infos);
+Python only turns its output blocks into the gymnasium return values.
 """
 
 from __future__ import annotations
@@ -13,11 +15,20 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from arsquad.envs import kernels as ek
 from arsquad.envs.spec import action_space, make_spec, observation_space, to_space
+from arsquad.sim import dynamics
 from arsquad.sim.layout import S
 from arsquad.tasks import core, episode
+from arsquad.tasks.kernels import M
 
-RESETS_AHEAD = 32  # starts an env makes at once (see QuadVectorEnv._restart)
+RESETS_AHEAD = 32  # starts an env prepares at once (see QuadVectorEnv._prepare_starts)
+# a step of fewer environments stays on one thread (tools/bench_sim.py --crossover)
+PARALLEL_MIN_ENVS = episode.PARALLEL_MIN_ENVS
+_STATE_KEYS = (
+    ("sim_time_s", ek.I.SIM_TIME), ("position_m", ek.I.POS), ("velocity_m_s", ek.I.VEL),
+    ("quaternion_wxyz", ek.I.QUAT), ("body_rates_rad_s", ek.I.RATES), ("rotor_speeds_rad_s", ek.I.ROTORS),
+)  # fmt: skip
 
 
 class QuadVectorEnv(VectorEnv):
@@ -34,88 +45,118 @@ class QuadVectorEnv(VectorEnv):
     ):
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.num_envs = int(num_envs)
-        self.spec_ = make_spec(task, vehicle, control, randomize_init, **task_overrides)
-        self.single_observation_space = observation_space(self.spec_.task)
+        self.num_envs = n = int(num_envs)
+        self.spec_ = spec = make_spec(task, vehicle, control, randomize_init, **task_overrides)
+        self.single_observation_space = observation_space(spec.task)
         self.single_action_space = action_space()
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        self._rngs = [seeding.np_random(None)[0] for _ in range(n)]
         self._episodes: episode.Episodes | None = None
-        self._autoreset = np.zeros(self.num_envs, dtype=bool)
-        self._ahead: list[tuple[episode.Episodes, np.ndarray, int] | None] = [None] * self.num_envs
+        self._autoreset = np.zeros(n, dtype=bool)
+        # each env's prepared starts (RESETS_AHEAD at a time, drawn from its own generator):
+        # state, task memory, action delay, first observation; _ahead_pos[i] the next one to use
+        self._ahead_state = np.empty((n, RESETS_AHEAD, S.SIZE))
+        self._ahead_mem = np.empty((n, RESETS_AHEAD, M.SIZE))
+        self._ahead_delay = np.empty((n, RESETS_AHEAD), dtype=np.int64)
+        self._ahead_obs = np.empty((n, RESETS_AHEAD, core.O.SIZE))
+        self._ahead_pos = np.full(n, RESETS_AHEAD, dtype=np.int64)
+        self._hover_cmd = np.ascontiguousarray(spec.hover_command[0])
+        low, high = self.single_observation_space.low, self.single_observation_space.high
+        self._shared = (spec.control_id, spec.params.kernel_array, spec.params.physics_dt_s,
+                        spec.physics_steps_per_control, spec.task.kernel_array, self._hover_cmd,
+                        np.ascontiguousarray(low), np.ascontiguousarray(high), spec.task.control_dt_s)  # fmt: skip
 
     @property
     def hover_action(self) -> np.ndarray:
         """(num_envs, 4) actions that hold level vehicles at rest."""
         return np.tile(self.spec_.hover_action.astype(np.float32), (self.num_envs, 1))
 
-    def _restart(self, episodes: episode.Episodes, obs: np.ndarray, idx: np.ndarray) -> None:
-        """Fresh episodes for the envs in idx, written into episodes and obs in place. Each env
-        draws from its own generator; its starts are made RESETS_AHEAD at a time (the very draws
-        that one reset after another would take, in one vectorised call)."""
+    def _prepare_starts(self, idx) -> None:
+        """RESETS_AHEAD fresh starts for each env in idx, from its own generator: the very draws
+        that one reset after another would take, in one vectorised call per env."""
         for i in idx:
-            ahead = self._ahead[i]
-            if ahead is None or ahead[2] == ahead[0].n:
-                noise = core.sample_init_noise(self.spec_.task, self._rngs[i], RESETS_AHEAD)
-                fresh, fresh_obs = episode.start_from_noise(self.spec_, noise)
-                ahead = (fresh, fresh_obs, 0)
-            fresh, fresh_obs, row = ahead
-            episodes.assign([i], fresh.take([row]))
-            obs[i] = fresh_obs[row]
-            self._ahead[i] = (fresh, fresh_obs, row + 1)
+            noise = core.sample_init_noise(self.spec_.task, self._rngs[i], RESETS_AHEAD)
+            fresh, fresh_obs = episode.start_from_noise(self.spec_, noise)
+            self._ahead_state[i], self._ahead_mem[i] = fresh.state, fresh.memory.packed
+            self._ahead_delay[i], self._ahead_obs[i] = fresh.delay_steps, fresh_obs
+            self._ahead_pos[i] = 0
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        n = self.num_envs
         if seed is None:
-            seeds = [None] * self.num_envs
+            seeds = [None] * n
         elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + i for i in range(self.num_envs)]
+            seeds = [int(seed) + i for i in range(n)]
         else:
             seeds = list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} envs")
+            if len(seeds) != n:
+                raise ValueError(f"got {len(seeds)} seeds for {n} envs")
         fresh_rng = [s is not None or self._episodes is None for s in seeds]
         self._rngs = [seeding.np_random(s)[0] if new else rng for s, new, rng in zip(seeds, fresh_rng, self._rngs)]
-        self._ahead = [None if new else ahead for new, ahead in zip(fresh_rng, self._ahead)]
-        everyone = np.arange(self.num_envs)
-        self._episodes, obs = episode.start(self.spec_, np.zeros((self.num_envs, S.SIZE)))  # overwritten:
-        self._restart(self._episodes, obs, everyone)
+        self._ahead_pos[np.asarray(fresh_rng, dtype=bool)] = RESETS_AHEAD  # a new generator: new starts
+        self._prepare_starts(np.flatnonzero(self._ahead_pos >= RESETS_AHEAD))
+        rows, pos = np.arange(n), self._ahead_pos
+        past = np.broadcast_to(self._hover_cmd, (n, self.spec_.command_queue_size, 4)).copy()
+        self._episodes = episode.Episodes(
+            self._ahead_state[rows, pos], core.Memory(self._ahead_mem[rows, pos]), self._ahead_delay[rows, pos], past
+        )
+        obs = self._ahead_obs[rows, pos]
+        e = self._episodes  # the rows every step updates in place, in step_block's order
+        self._rows = (e.state, e.past_commands, e.delay_steps, e.memory.packed, self._autoreset, self._ahead_pos,
+                      self._ahead_state, self._ahead_mem, self._ahead_delay, self._ahead_obs)  # fmt: skip
+        self._ahead_pos += 1
         self._autoreset[:] = False
-        return to_space(obs, self.single_observation_space), self._infos(None, np.zeros(self.num_envs, dtype=bool))
+        info = np.empty((n, ek.I.SIZE))
+        ek.info_block(self._episodes.state, self._episodes.memory.packed, self.spec_.task.control_dt_s, info)
+        return to_space(obs, self.single_observation_space), self._state_infos(info)
 
     def step(self, actions):
-        if self._episodes is None:
+        eps = self._episodes
+        if eps is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
-        r = episode.step(self.spec_, self._episodes, a)
-        episodes, obs = r.episodes, r.obs
-        reward, terminated, truncated = r.reward, r.terminated.copy(), r.truncated.copy()
-        was_reset = self._autoreset.copy()
-        if was_reset.any():
-            # NEXT_STEP autoreset: envs that ended on the previous step start over, ignoring
-            # this step's action, with reward 0 and no termination
-            idx = np.flatnonzero(was_reset)
-            self._restart(episodes, obs, idx)  # the step's episodes and obs are new arrays, ours alone
-            reward = reward.copy()
-            reward[idx], terminated[idx], truncated[idx] = 0.0, False, False
-        self._episodes = episodes
-        self._autoreset = terminated | truncated
-        return to_space(obs, self.single_observation_space), reward, terminated, truncated, self._infos(r, was_reset)
+        n = self.num_envs
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (n, 4):
+            a = a.reshape(n, -1)
+            if a.shape != (n, 4):
+                raise ValueError(f"actions must have shape ({n}, 4), got {np.shape(actions)}")
+        if not a.flags.c_contiguous:
+            a = np.ascontiguousarray(a)
+        obs = np.empty((n, core.O.SIZE), dtype=np.float32)
+        reward = np.empty(n)
+        done = np.empty((2, n), dtype=bool)  # terminated, truncated
+        info = np.empty((n, ek.I.SIZE))
+        flags = np.empty((n, ek.B.SIZE), dtype=bool)
+        threaded = n >= PARALLEL_MIN_ENVS and dynamics.thread_count() > 1
+        while True:
+            if not threaded:
+                code = ek.step_block(*self._rows, a, obs, reward, done[0], done[1], info, flags, False, *self._shared)
+            else:  # blocks of rows on threads: checked on the whole batch first, so no block fails
+                code = ek.check_step(a, self._autoreset, self._ahead_pos, RESETS_AHEAD)
+                if code == 0:
+                    rows = self._rows + (a, obs, reward, done[0], done[1], info, flags)
+                    code = sum(dynamics.run_in_blocks(ek.step_block, n, PARALLEL_MIN_ENVS, rows, (True,) + self._shared))
+            if code != ek.NEED_STARTS:
+                break
+            # an env about to start over has used up its prepared starts: prepare more, call again
+            self._prepare_starts(np.flatnonzero(self._autoreset & (self._ahead_pos >= RESETS_AHEAD)))
+        if code == ek.BAD_ACTION:
+            raise ValueError("actions must be finite (got NaN or inf)")
+        infos = self._state_infos(info)
+        if code > 0:  # some envs stepped (the others were autoreset: they report the reset's keys only)
+            stepped = flags[:, ek.B.STEPPED]
+            infos["crashed"], infos["_crashed"] = flags[:, ek.B.CRASHED], stepped
+            infos["out_of_bounds"], infos["_out_of_bounds"] = flags[:, ek.B.OUT], stepped.copy()
+            if code >= ek.ENDED:
+                infos["success"], infos["_success"] = flags[:, ek.B.SUCCESS], flags[:, ek.B.ENDED]
+        return obs, reward, done[0], done[1], infos
 
-    def _infos(self, r: episode.StepResult | None, was_reset: np.ndarray) -> dict[str, Any]:
-        """Infos as SyncVectorEnv merges them: each key batched, with a `_key` mask."""
-        everyone = np.ones(self.num_envs, dtype=bool)
+    def _state_infos(self, info: np.ndarray) -> dict[str, Any]:
+        """The true state under named keys (tasks.episode.state_info's), batched, each with its
+        `_key` mask (all True), as SyncVectorEnv merges them."""
+        everyone = np.ones((len(_STATE_KEYS), self.num_envs), dtype=bool)
         infos: dict[str, Any] = {}
-        for key, value in episode.state_info(self.spec_, self._episodes).items():
-            infos[key], infos[f"_{key}"] = value, everyone.copy()
-        if r is None:
-            return infos
-        stepped = ~was_reset  # a reset env reports its reset info only
-        if not stepped.any():
-            return infos
-        for key, value in (("crashed", r.crashed), ("out_of_bounds", r.out_of_bounds)):
-            infos[key], infos[f"_{key}"] = np.where(stepped, value, False), stepped.copy()
-        ended = stepped & (r.terminated | r.truncated)
-        if ended.any():
-            infos["success"], infos["_success"] = np.where(ended, r.success, False), ended
+        for j, (key, col) in enumerate(_STATE_KEYS):
+            infos[key], infos[f"_{key}"] = info[:, col], everyone[j]
         return infos

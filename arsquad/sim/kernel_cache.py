@@ -21,7 +21,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent
 # every module holding numba kernels (compiled with cache=True)
-KERNEL_MODULES = ("sim/dynamics.py", "sim/control.py", "tasks/kernels.py", "ars/fused.py", "envs/spec.py")
+KERNEL_MODULES = ("sim/dynamics.py", "sim/control.py", "tasks/kernels.py", "ars/fused.py", "envs/kernels.py")
 STAMP_NAME = "arsquad-kernels.stamp"  # the fingerprint the cached entries were built for
 WARM_NAME = "arsquad-kernels.warm"  # written by the warm-up once every kernel is in the cache
 _checked = False

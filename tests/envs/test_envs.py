@@ -60,6 +60,21 @@ def _compare_infos(native: dict, reference: dict) -> None:
 def test_vector_env_equals_sync_vector_env_of_single_envs(control, delay_s):
     """Step by step, through crashes and NEXT_STEP autoresets, with seeds seed + i (and each
     episode's action delay drawn by its own env)."""
+    _assert_native_equals_sync(control, delay_s)
+
+
+def test_vector_env_equals_sync_when_starts_run_out_and_on_two_threads(monkeypatch):
+    """The same, with two prepared starts per env (so autoresets refill them again and again) and
+    the batch split across two threads."""
+    from arsquad.envs import vector
+
+    monkeypatch.setattr(vector, "RESETS_AHEAD", 2)
+    monkeypatch.setattr(vector, "PARALLEL_MIN_ENVS", 2)
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "2")
+    _assert_native_equals_sync("motors", (0.0, 0.04))
+
+
+def _assert_native_equals_sync(control, delay_s):
     n = 5
     kwargs = dict(
         vehicle="x500", control=control, randomize_init=True, runtime_s=0.8,

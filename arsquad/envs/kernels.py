@@ -1,0 +1,168 @@
+"""The vector env's step, compiled: one call per `QuadVectorEnv.step` for the whole batch.
+
+Per environment: NEXT_STEP autoreset (an env that ended on the previous step takes its next
+prepared start instead of stepping), or action -> command -> physics through the action delay
+-> the task's termination, reward, memory and success (tasks.kernels, the same row functions the
+fused ARS rollouts and tasks.episode.step use); then the observation as float32 clipped to the
+observation space, and the info block (true state, flags and their masks). Python is left only
+with the gymnasium API: building the return tuple and the info dict from views of the blocks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from arsquad.sim import dynamics, kernel_cache
+from arsquad.sim.control import command_from_action_row
+from arsquad.sim.layout import S
+from arsquad.tasks import kernels
+
+kernel_cache.guard()  # before anything is compiled: drop a cache that no longer matches
+
+
+class I:
+    """Columns of the info block (N, I.SIZE), float64, SI units, ENU/FLU (tasks.episode.state_info)."""
+
+    SIM_TIME = 0
+    POS = slice(1, 4)
+    VEL = slice(4, 7)
+    QUAT = slice(7, 11)
+    RATES = slice(11, 14)
+    ROTORS = slice(14, 18)
+    SIZE = 18
+
+
+class B:
+    """Columns of the bool flag block (N, B.SIZE): values, then the gymnasium `_key` masks."""
+
+    CRASHED = 0
+    OUT = 1
+    SUCCESS = 2
+    STEPPED = 3  # mask of crashed and out_of_bounds: the env stepped (was not autoreset)
+    ENDED = 4  # mask of success: stepped and ended (terminated or truncated)
+    SIZE = 5
+
+
+_B_CRASHED, _B_OUT, _B_SUCCESS, _B_STEPPED, _B_ENDED, _B_SIZE = B.CRASHED, B.OUT, B.SUCCESS, B.STEPPED, B.ENDED, B.SIZE
+# step() results besides a count: the actions had a NaN or inf; an autoresetting env has used up
+# its prepared starts (the caller refills them and calls again; nothing was changed either way)
+BAD_ACTION = -1
+NEED_STARTS = -2
+ENDED = 1 << 32  # step_block's count of ended envs is its result // ENDED
+
+_NC_STATE = S.SIZE
+_S_POS0, _S_ROTORS0 = S.POS0, S.ROTORS0
+_M_STEP = kernels.M.STEP
+_OBS = 13
+_F_CRASHED, _F_OUT, _F_TRUNCATED, _F_SUCCESS, _F_SIZE = (
+    kernels.F_CRASHED, kernels.F_OUT, kernels.F_TRUNCATED, kernels.F_SUCCESS, kernels.F_SIZE,
+)  # fmt: skip
+# the state columns the info block copies, in its order (position .. rotor speeds: 17 columns)
+_I_STATE0, _N_INFO_STATE = 1, 17
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def clip_row_to_float32(src, s, low, high, dst, d):
+    """dst[d] = src[s] as float32, clipped to [low, high] (the observation space's bounds)."""
+    for i in range(low.size):
+        dst[d, i] = min(max(np.float32(src[s, i]), low[i]), high[i])
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def info_row(st, e, mem, control_dt, info):
+    """The info block's row e: sim time, then position .. rotor speeds of the state row st[e]."""
+    info[e, 0] = mem[e, _M_STEP] * control_dt
+    for c in range(_N_INFO_STATE):
+        info[e, _I_STATE0 + c] = st[e, c]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def info_block(state, mem, control_dt, info):
+    for e in range(state.shape[0]):
+        info_row(state, e, mem, control_dt, info)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def check_step(action, autoreset, ahead_pos, n_ahead):
+    """0, or BAD_ACTION / NEED_STARTS as step_block would return them, without changing anything."""
+    for e in range(action.shape[0]):
+        for i in range(action.shape[1]):
+            if not math.isfinite(action[e, i]):
+                return BAD_ACTION
+    for e in range(action.shape[0]):
+        if autoreset[e] and ahead_pos[e] >= n_ahead:
+            return NEED_STARTS
+    return 0
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def step_block(state, past, delay, mem, autoreset, ahead_pos, ahead_state, ahead_mem, ahead_delay, ahead_obs, action,
+               obs32, reward, terminated, truncated, info, flags,
+               checked, level, p, dt, k, ta, hover_cmd, low, high, control_dt):  # fmt: skip
+    """One vector env step of these rows, in place; row arrays first (split across threads), then
+    what all rows share. Returns the number of envs that stepped (not autoreset) plus ENDED times
+    the number of those that ended (a sum over blocks stays decodable), or BAD_ACTION / NEED_STARTS
+    before anything changed (unless `checked`: check_step ran on the whole batch).
+    ahead_*[e, j]: env e's prepared starts (state, task memory, action delay, first observation),
+    ahead_pos[e] the next one to use; past commands of a fresh start are hover_cmd."""
+    n = state.shape[0]
+    if not checked:
+        code = check_step(action, autoreset, ahead_pos, ahead_state.shape[1])
+        if code != 0:
+            return code
+    w = dynamics.new_work()
+    queue = kernels.new_queue(past)
+    obs = np.empty((1, _OBS))
+    fl = np.zeros(_F_SIZE)
+    decay_up, decay_down = dynamics.lag_decays(p, dt)
+    counts = 0
+    for e in range(n):
+        if autoreset[e]:
+            # NEXT_STEP autoreset: the env starts over, ignoring this step's action, with reward 0
+            # and no termination; its info holds the reset's keys only
+            j = ahead_pos[e]
+            ahead_pos[e] = j + 1
+            for c in range(_NC_STATE):
+                state[e, c] = ahead_state[e, j, c]
+            for c in range(mem.shape[1]):
+                mem[e, c] = ahead_mem[e, j, c]
+            delay[e] = ahead_delay[e, j]
+            for q in range(past.shape[1]):
+                for c in range(4):
+                    past[e, q, c] = hover_cmd[c]
+            for c in range(_OBS):
+                obs[0, c] = ahead_obs[e, j, c]
+            reward[e] = 0.0
+            terminated[e] = False
+            truncated[e] = False
+            for c in range(_B_SIZE):
+                flags[e, c] = False
+            autoreset[e] = False
+        else:
+            command_from_action_row(action, e, level, p, queue, 0)
+            kernels.fly_row(state, e, queue, past, delay[e], level, p, dt, k, decay_up, decay_down, w)
+            reward[e] = kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
+            crashed, out = fl[_F_CRASHED] > 0.5, fl[_F_OUT] > 0.5
+            ended = crashed or out or fl[_F_TRUNCATED] > 0.5
+            terminated[e] = crashed or out
+            truncated[e] = fl[_F_TRUNCATED] > 0.5
+            flags[e, _B_CRASHED] = crashed
+            flags[e, _B_OUT] = out
+            flags[e, _B_SUCCESS] = ended and fl[_F_SUCCESS] > 0.5
+            flags[e, _B_STEPPED] = True
+            flags[e, _B_ENDED] = ended
+            autoreset[e] = ended
+            counts += 1 + (ENDED if ended else 0)
+        clip_row_to_float32(obs, 0, low, high, obs32, e)
+        info_row(state, e, mem, control_dt, info)
+    return counts
+
+
+@numba.njit(cache=True, error_model="numpy")
+def clip_to_float32(obs, low, high, out):
+    """clip_row_to_float32 over every row of obs (N, width) into out (N, width) float32."""
+    for e in range(obs.shape[0]):
+        clip_row_to_float32(obs, e, low, high, out, e)
