@@ -1,9 +1,11 @@
 """`python -m arsquad.warmup`: compile every numba kernel into numba's on-disk cache, ahead of use.
 
 Run by tools/setup.sh after installing, so that the first `arsquad train` or `arsquad eval` loads
-compiled code instead of compiling it (about 30 s of CPU on a 2-core machine). Every kernel is
+compiled code instead of compiling it (about 30-60 s of CPU on a 2-core machine). Every kernel is
 compiled through the very calls the library makes (both control levels, with and without an
-action delay, single thread and split), so the cached signatures are the ones used later.
+action delay, training batches and evaluations with traces, the vector env's step), so the cached
+signatures are the ones used later (tests/sim/test_kernel_cache.py checks that a training run
+and the vector env then miss nothing in the cache).
 `--check` only says whether the warm-up already ran for these sources, this numba and this CPU
 (arsquad.sim.kernel_cache); a cache that does not match is rebuilt, not loaded.
 """
@@ -20,6 +22,7 @@ def warm() -> None:
 
     from arsquad.ars import fused
     from arsquad.envs.spec import observation_space, to_space
+    from arsquad.envs.vector import QuadVectorEnv
     from arsquad.sim import control as ctl
     from arsquad.sim import dynamics
     from arsquad.sim.vehicle import load_vehicle
@@ -39,11 +42,16 @@ def warm() -> None:
             core.step_reward(task, r.episodes.state, eps.memory, r.terminated)
             core.termination(task, r.episodes.state)
             weights = np.zeros((2, 4, O.SIZE))
+            lin = (spec.hover_action, np.zeros(O.SIZE), np.ones(O.SIZE))
             for keep in (False, True):
-                result, seen = fused.rollout_linear(
-                    spec, eps, weights, spec.hover_action, np.zeros(O.SIZE), np.ones(O.SIZE), np.array([0, 1, 0, 1]), keep
-                )
+                result, seen = fused.rollout_linear(spec, eps, weights, *lin, np.array([0, 1, 0, 1]), keep)
             fused.state_statistics(seen, result.steps)
+            # evaluations record traces: their trace arrays are strided views, another signature
+            fused.rollout_linear(spec, eps, weights[0], *lin, record=(0, 1))
+            venv = QuadVectorEnv(4, task=task, vehicle=vehicle, control=control)
+            venv.reset(seed=0)
+            for _ in range(3):
+                venv.step(venv.hover_action)
             ctl.action_to_command(np.tile(spec.hover_action, (2, 1)), vehicle, control)
             dynamics.step(eps.state, ctl.action_to_command(np.tile(spec.hover_action, (4, 1)), vehicle, control), vehicle, control)
     space = observation_space(load_task("hover"))
