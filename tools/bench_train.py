@@ -1,7 +1,7 @@
 """Wall-clock from a zero policy to hover success, ARS on the built-in simulator.
 
     python tools/bench_train.py [--seeds 5] [--configs hover-x500-motors,hover-x500-ctbr,hover-udacity-motors]
-                                [--without-delay] [--crossover]
+                                [--without-delay] [--crossover] [--first-iteration]
 
 For each shipped config and seed: train with --until-success (success rate >= the config's
 target, 0.95, over 100 randomised evaluation episodes; evaluations every 10 iterations are
@@ -10,7 +10,10 @@ time per iteration (training rollouts only, and with evaluations) and the proces
 (less sensitive to a busy machine than the wall time), next to the figures measured before the
 fused rollouts (BEFORE). --without-delay trains without the configs' action_delay_s, as the
 configs were when BEFORE was measured. --crossover times one fused rollout on 1 and 2 threads
-over batch sizes (where ars.fused.PARALLEL_MIN_EPISODES comes from).
+over batch sizes (where ars.fused.PARALLEL_MIN_EPISODES comes from). --first-iteration times, in
+fresh processes, the wall time from launching `arsquad train hover-x500-motors` to the end of its
+first ARS iteration (interpreter start, imports, loading the cached kernels and the first
+evaluation of 100 episodes included), and which heavy modules the process had loaded by then.
 """
 
 from __future__ import annotations
@@ -75,8 +78,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--configs", default=DEFAULT_CONFIGS)
     p.add_argument("--without-delay", action="store_true", help="train without the configs' action_delay_s")
     p.add_argument("--crossover", action="store_true", help="only time fused rollouts on 1 and 2 threads")
+    p.add_argument("--first-iteration", action="store_true", help="only time `arsquad train` to its first iteration")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
+    if args.first_iteration:
+        first_iteration()
+        return
     # compile every kernel before any timing (a no-op when tools/setup.sh warmed numba's cache)
     from arsquad.warmup import warm
 
@@ -118,6 +125,45 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{s['config']:<24} median {s['median_wall_s_to_success']:.2f} s to success{before} "
               f"({s['reached']}/{s['seeds']} seeds reached), median {s['median_cpu_s']:.2f} s CPU, "
               f"median {s['median_iterations']} iterations, {s['mean_iteration_ms']} ms per iteration")  # fmt: skip
+
+
+# run as `python -c`: `arsquad train` (cli.main) whose first ARS iteration prints the wall clock
+# and the heavy modules loaded, then ends the process
+_FIRST_ITERATION = """
+import os, sys, time
+from arsquad.ars import algorithm
+iterate = algorithm.iterate
+def first(*args, **kwargs):
+    out = iterate(*args, **kwargs)
+    heavy = [m for m in ("numba", "gymnasium", "yaml", "matplotlib", "rerun", "scipy", "torch", "ray", "pymavlink") if m in sys.modules]
+    print(time.time(), time.process_time(), ",".join(heavy), flush=True)
+    os._exit(0)
+algorithm.iterate = first
+from arsquad import cli
+cli.main(["train", "hover-x500-motors", "--out", sys.argv[1], "--quiet"])
+"""
+
+
+def first_iteration(runs: int = 7) -> None:
+    """Median wall time from launching `arsquad train hover-x500-motors` to its first iteration
+    (numba's cache warmed first, as tools/setup.sh leaves it)."""
+    import subprocess
+    import sys
+
+    from arsquad.warmup import warm
+
+    warm()
+    walls, cpus = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(runs):
+            t0 = time.time()
+            out = subprocess.run([sys.executable, "-c", _FIRST_ITERATION, str(Path(tmp) / f"run{i}")],
+                                 capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+            t_end, cpu, heavy = out.stdout.split()
+            walls.append(float(t_end) - t0)
+            cpus.append(float(cpu))
+            print(f"run {i}: first iteration after {walls[-1]:.3f} s ({cpus[-1]:.3f} s CPU); loaded: {heavy}", flush=True)
+    print(f"median {statistics.median(walls):.3f} s to the first iteration ({statistics.median(cpus):.3f} s CPU), target <= 1 s")
 
 
 def crossover(batches=(4, 8, 16, 32, 64, 128, 256, 512), repeats: int = 7) -> None:
