@@ -12,13 +12,21 @@ from arsquad.sim.dynamics import make_state
 from arsquad.sim.layout import S
 
 
-def state_from_telemetry(lpn, aq, actuators=None, max_rotor_speed_rad_s: float = 0.0) -> np.ndarray:
+POSITION_VELOCITY_SPAN_S = 0.1  # the window of position_velocity_ned: 5-6 samples at 50 Hz, about 50 ms of lag
+MIN_POSITION_SAMPLES = 3
+
+
+def state_from_telemetry(lpn, aq, actuators=None, max_rotor_speed_rad_s: float = 0.0,
+                         velocity_ned_m_s=None) -> np.ndarray:  # fmt: skip
     """A state row (1, S.SIZE), ENU/FLU, from LOCAL_POSITION_NED and ATTITUDE_QUATERNION, and
     the rotor speeds from arsquad's ACTUATOR_OUTPUT_STATUS (fraction of max) when given, else NaN
     (unknown: PX4 and ArduCopter send no rotor speeds; recordings then show none, not zero). The
-    rate controller's memory is not in the telemetry: zero."""
+    rate controller's memory is not in the telemetry: zero. velocity_ned_m_s, when given (e.g.
+    position_velocity_ned of the recent positions), replaces LOCAL_POSITION_NED's own velocity."""
     p_ned = np.array([lpn.x, lpn.y, lpn.z], dtype=float)
-    v_ned = np.array([lpn.vx, lpn.vy, lpn.vz], dtype=float)
+    v_ned = np.array([lpn.vx, lpn.vy, lpn.vz] if velocity_ned_m_s is None else velocity_ned_m_s, dtype=float)
+    if v_ned.shape != (3,):
+        raise ValueError(f"velocity_ned_m_s must have 3 components, got shape {v_ned.shape}")
     q_ned_frd = np.array([aq.q1, aq.q2, aq.q3, aq.q4], dtype=float)
     w_frd = np.array([aq.rollspeed, aq.pitchspeed, aq.yawspeed], dtype=float)
     return make_state(
@@ -30,6 +38,32 @@ def state_from_telemetry(lpn, aq, actuators=None, max_rotor_speed_rad_s: float =
         rotor_speeds_rad_s=(np.asarray(actuators.actuator[:4], dtype=float) * max_rotor_speed_rad_s
                             if actuators is not None else np.nan),
     )  # fmt: skip
+
+
+def position_velocity_ned(time_boot_ms, positions_ned_m, span_s: float = POSITION_VELOCITY_SPAN_S):
+    """The velocity (NED, m/s) that the recent positions themselves show: the least-squares slope
+    of position over time across the samples no older than span_s before the newest (one sample per
+    time stamp; times in the autopilot's ms since boot, any order). None with fewer than
+    MIN_POSITION_SAMPLES there.
+
+    Why: on PX4 SIH (1.16) LOCAL_POSITION_NED's velocity disagrees with its own position and with
+    SIH's truth by a bias of up to 0.5 m/s held for seconds (EKF2's GNSS velocity innovation stays
+    at that size), while its position follows the truth within about 0.1 m; the slope of that
+    position is within 0.05 m/s of the truth on average (bridge/pilot/README.md, "PX4 SIH")."""
+    t_ms = np.asarray(time_boot_ms, dtype=float)
+    p = np.asarray(positions_ned_m, dtype=float)
+    if t_ms.ndim != 1 or p.shape != (len(t_ms), 3):
+        raise ValueError(f"need n times and (n, 3) positions, got {t_ms.shape} and {p.shape}")
+    if span_s <= 0:
+        raise ValueError(f"span_s must be > 0, got {span_s}")
+    t_ms, first = np.unique(t_ms, return_index=True)  # a repeated message counts once
+    p = p[first]
+    recent = t_ms >= t_ms[-1] - 1000.0 * span_s if len(t_ms) else np.zeros(0, dtype=bool)
+    if recent.sum() < MIN_POSITION_SAMPLES:
+        return None
+    t = (t_ms[recent] - t_ms[-1]) / 1000.0
+    dt = t - t.mean()
+    return (dt @ (p[recent] - p[recent].mean(axis=0))) / (dt @ dt)
 
 
 def heading_aligned(state: np.ndarray, yaw_offset_rad: float, pivot_enu_m) -> np.ndarray:
