@@ -104,7 +104,7 @@ class Trainer:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.spec = build_spec(cfg)
-        self.table = NoiseTable(cfg.seed, cfg.ars.noise_table_size)
+        self.table = NoiseTable(cfg.seed, cfg.ars.noise_table_size, background=True)  # drawn while the kernels load
         self.backend = backend(self.spec, cfg.ars, self.table)
         self.state = algorithm.initial_state((ACTION_SIZE, O.SIZE), cfg.seed)
         self.rows: list[dict] = []

@@ -73,6 +73,17 @@ def test_noise_table_is_seeded_and_directions_are_slices():
     assert offsets.min() >= 0 and offsets.max() <= 10_000 - 52
 
 
+def test_noise_table_drawn_on_a_thread_is_the_same_table_and_pickles_as_its_array():
+    import pickle
+
+    eager, background = NoiseTable(7, 200_000), NoiseTable(7, 200_000, background=True)
+    np.testing.assert_array_equal(background.noise, eager.noise)
+    assert not background.noise.flags.writeable
+    copy = pickle.loads(pickle.dumps(NoiseTable(7, 200_000, background=True)))
+    assert copy.seed == 7 and copy.size == 200_000
+    np.testing.assert_array_equal(copy.noise, eager.noise)
+
+
 def test_normalisation_matches_numpy_over_the_same_states():
     rng = np.random.default_rng(1)
     batches = [rng.normal(loc=[5.0, -2.0, 1e3], scale=[0.1, 3.0, 50.0], size=(n, 3)) for n in (1, 7, 300, 45)]
