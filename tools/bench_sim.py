@@ -4,7 +4,9 @@
 
 Prints, for the native vector env at batch 1, 64, 1024 and 4096 and for the single env, env
 steps per second and simulated seconds per wall second, with the physics and control rates, and
-the figures measured before the fused kernels of issue 10 (BEFORE, x500 motors). Actions are
+the figures measured before the fused kernels of issue 10 (BEFORE, x500 motors); for the vector
+env also the Python left per step (env.step's time minus its compiled call's, where the step
+runs on one thread). Actions are
 hover plus small noise, so episodes run their full length (with autoresets).
 
 --peer l2f (the optional extra `bench`: pip install -e ".[bench]") also times l2f's vector full
@@ -49,7 +51,42 @@ def bench_vector(batch: int, args) -> dict:
     actions = (env.hover_action + rng.normal(0, 0.01, (batch, 4))).astype(np.float32)
     n, elapsed = _time_loop(lambda: env.step(actions), args.seconds)
     before = BEFORE.get(batch) if (args.vehicle, args.control) == ("x500", "motors") else None
-    return _row(f"vector env, batch {batch}", n * batch / elapsed, env.spec_, before)
+    row = _row(f"vector env, batch {batch}", n * batch / elapsed, env.spec_, before)
+    from arsquad.envs.vector import PARALLEL_MIN_ENVS
+    from arsquad.sim.dynamics import thread_count
+
+    if batch < PARALLEL_MIN_ENVS or thread_count() == 1:  # one thread: the rest of the step is Python
+        row["python_us_per_step"] = round(1e6 * (elapsed / n - _compiled_call_s(env, actions)), 1)
+    return row
+
+
+def _compiled_call_s(env, actions: np.ndarray, calls: int = 300) -> float:
+    """Wall seconds of the vector env step's compiled call alone (envs.kernels.step_block on the
+    env's own arrays, one thread, no autoreset), the state put back after each call (the time
+    that takes measured apart and taken off): env.step's time minus this is its Python."""
+    from arsquad.envs import kernels as ek
+
+    n = env.num_envs
+    a = np.ascontiguousarray(actions, dtype=np.float64)
+    rows = list(env._rows)
+    rows[4] = np.zeros(n, dtype=bool)  # no env autoresets: every env steps
+    saved = [r.copy() for r in rows[:4]]
+    outs = (np.empty((n, 13), np.float32), np.empty(n), np.empty(n, bool), np.empty(n, bool),
+            np.empty((n, ek.I.SIZE)), np.empty((n, ek.B.SIZE), bool))  # fmt: skip
+
+    def restore():
+        for r, s in zip(rows[:4], saved):
+            np.copyto(r, s)
+
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        ek.step_block(*rows, a, *outs, False, *env._shared)
+        restore()
+    t1 = time.perf_counter()
+    for _ in range(calls):
+        restore()
+    t2 = time.perf_counter()
+    return ((t1 - t0) - (t2 - t1)) / calls
 
 
 def bench_single(args) -> dict:
@@ -150,13 +187,14 @@ def main(argv: list[str] | None = None) -> None:
         return
     print(f"vehicle {args.vehicle}, control {args.control}, physics {rows[0]['physics_rate_hz']:.0f} Hz, "
           f"control {rows[0]['control_rate_hz']:.0f} Hz")
-    print(f"{'case':<42} {'env steps/s':>12} {'sim s / wall s':>15} {'before':>12} {'vs l2f':>8}")
+    print(f"{'case':<42} {'env steps/s':>12} {'sim s / wall s':>15} {'before':>12} {'vs l2f':>8} {'Python us/step':>15}")
     for i, r in enumerate(rows):
         before = f"{r['before_env_steps_per_s']:,}" if r["before_env_steps_per_s"] else "-"
         ratio = "-"
         if i < len(peers) and peers[i]["sim_s_per_wall_s"]:
             ratio = f"{r['sim_s_per_wall_s'] / peers[i]['sim_s_per_wall_s']:.2f}x"
-        print(f"{r['case']:<42} {r['env_steps_per_s']:>12,} {r['sim_s_per_wall_s']:>15,.1f} {before:>12} {ratio:>8}")
+        py = f"{r['python_us_per_step']:.1f}" if "python_us_per_step" in r else "-"
+        print(f"{r['case']:<42} {r['env_steps_per_s']:>12,} {r['sim_s_per_wall_s']:>15,.1f} {before:>12} {ratio:>8} {py:>15}")
     for r in peers:
         rate = f"{r['env_steps_per_s']:,}" if r["env_steps_per_s"] else "(no such batch)"
         sims = f"{r['sim_s_per_wall_s']:,.1f}" if r["sim_s_per_wall_s"] else "-"
