@@ -10,6 +10,7 @@ for touchdown and the auto-disarm (disarm ourselves if it does not come).
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -18,6 +19,16 @@ from bridge.modes import Mode, decode_custom_mode
 from bridge.pilot.link import AutopilotLink, PilotError
 
 AT_START_M = 0.3  # the takeoff is done within this of the start height, below this speed (m/s)
+OFFBOARD_TRIES = 3  # OFFBOARD refused for want of a stream (a stall, a lossy link): stream and ask again
+RESTREAM_S = 0.5
+
+
+class ModeRefused(PilotError):
+    """The autopilot answered a mode switch with a refusal (`result`, MAV_RESULT)."""
+
+    def __init__(self, text: str, result: int) -> None:
+        super().__init__(text)
+        self.result = result
 
 
 class Px4Sequence:
@@ -41,7 +52,7 @@ class Px4Sequence:
         result = link.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                               mode.main, mode.sub, keep_alive=keep_alive)  # fmt: skip
         if result != mavlink.MAV_RESULT_ACCEPTED:
-            raise PilotError(f"autopilot refused mode {mode.label} (result {result})")
+            raise ModeRefused(f"autopilot refused mode {mode.label} (result {result})", result)
         if lockstep and mode is Mode.OFFBOARD:
             link.mode = mode
             link.event(f"mode {mode.label} (acknowledged; lockstep)")
@@ -79,8 +90,25 @@ class Px4Sequence:
         link.wait_for(at_start, timeout_s, f"the climb to {start_up_m:g} m and a steady hold")
 
     def start_offboard(self, keep_alive, lockstep: bool) -> None:
-        """Into OFFBOARD; in lockstep a setpoint advances time, so none is streamed meanwhile."""
-        self.set_mode(Mode.OFFBOARD, keep_alive=None if lockstep else keep_alive, lockstep=lockstep)
+        """Into OFFBOARD; in lockstep a setpoint advances time, so none is streamed meanwhile. In
+        real time, TEMPORARILY_REJECTED (PX4: the stream it saw has a gap, e.g. the pilot stalled
+        or the link lost a run of setpoints) streams RESTREAM_S more and asks again."""
+        for attempt in range(OFFBOARD_TRIES):
+            try:
+                self.set_mode(Mode.OFFBOARD, keep_alive=None if lockstep else keep_alive, lockstep=lockstep)
+                return
+            except ModeRefused as exc:
+                if lockstep or exc.result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or attempt == OFFBOARD_TRIES - 1:
+                    raise
+                self.link.event(f"{exc}: streaming {RESTREAM_S:g} s more and asking again", "WARN")
+                self._stream(keep_alive)
+
+    def _stream(self, keep_alive) -> None:
+        """The setpoint stream (keep_alive) for RESTREAM_S, receiving meanwhile."""
+        end = time.monotonic() + RESTREAM_S
+        while time.monotonic() < end:
+            keep_alive()
+            self.link.pump(0.01)
 
     def restore(self) -> None:
         """Nothing to put back: the pilot changes only MIS_TAKEOFF_ALT, which it means to."""

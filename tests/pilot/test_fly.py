@@ -5,6 +5,7 @@ import json
 import re
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -139,25 +140,30 @@ def test_no_autopilot_is_a_bounded_clear_error():
     assert time.monotonic() - t0 < 5
 
 
-def test_link_loss_mid_flight_is_detected_within_3_s():
+@pytest.mark.parametrize("link", [(), ("--link-loss", "0.1", "--link-delay-ms", "20", "--link-jitter-ms", "10", "--link-seed", "4")],
+                         ids=["clean", "lossy"])  # fmt: skip
+def test_link_loss_mid_flight_is_detected_within_3_s(link):
+    """The vehicle killed mid-flight: the pilot stops within 3 s, also through a lossy link."""
     policy = load(POLICIES / "hover-x500-ctbr.yaml")
     params = load_vehicle("x500")
     port = free_udp_port()
-    with sim_process(port) as proc:
-        config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=30.0, land_after=False)
-        pilot = Pilot(policy, params, load_task("hover", runtime_s=30.0), config, log=quiet)
+    with sim_process(port, *link) as proc:
+        config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=30.0, land_after=False, heartbeat_wait_s=30.0)
+        killed_at = []
+
+        def kill_once_flying(*_):  # 0.5 s into the policy's control, whatever the set-up took
+            if not killed_at and len(pilot.link.events) and pilot.mode is not None:
+                killed_at.append(None)
+                threading.Timer(0.5, lambda: (killed_at.__setitem__(0, time.monotonic()), proc.kill())).start()
+
+        pilot = Pilot(policy, params, load_task("hover", runtime_s=30.0), config, log=quiet, on_step=kill_once_flying)
         pilot.open()
         try:
             pilot.connect_and_check()
             pilot.arm_and_take_off()
-            import threading
-
-            killer = threading.Timer(1.0, proc.kill)
-            killer.start()
-            t0 = time.monotonic()
             reason, _ = pilot.fly_policy()
-            killer.cancel()
+            stopped_at = time.monotonic()
         finally:
             pilot.close()
     assert "stale telemetry" in reason or "heartbeat lost" in reason
-    assert time.monotonic() - t0 < 1.0 + 3.0
+    assert killed_at[0] is not None and stopped_at - killed_at[0] < 3.0

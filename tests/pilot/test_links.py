@@ -8,7 +8,6 @@ crashes, never refuses blaming the wrong cause. Every wait is bounded."""
 from __future__ import annotations
 
 import re
-import threading
 import time
 
 import pytest
@@ -131,22 +130,3 @@ def test_at_30_percent_loss_the_pilot_flies_or_ends_safely(policy, seed):
     else:  # a trip (tilt, stale telemetry, heartbeat): held, landed, disarmed
         assert any(f"safety: {result.reason}" in text for _, text, _ in result.events)
     assert result.landed and result.disarmed
-
-
-def test_heartbeat_loss_through_a_lossy_link_is_detected_within_3_s():
-    port = free_udp_port()
-    with sim_process(port, *link_args(0.1, 20, 10, 4)) as proc:
-        p = pilot("hover-x500-ctbr", port, duration_s=30.0, land_after=False)
-        p.open()
-        try:
-            p.connect_and_check()
-            p.arm_and_take_off()
-            killer = threading.Timer(1.0, proc.kill)
-            killer.start()
-            t0 = time.monotonic()
-            reason, _ = p.fly_policy()
-            killer.cancel()
-        finally:
-            p.close()
-    assert "stale telemetry" in reason or "heartbeat lost" in reason
-    assert time.monotonic() - t0 < 1.0 + 3.0
