@@ -5,8 +5,8 @@
 Prints, for the native vector env at batch 1, 64, 1024 and 4096 and for the single env, env
 steps per second and simulated seconds per wall second, with the physics and control rates, and
 the figures measured before the fused kernels of issue 10 (BEFORE, x500 motors); for the vector
-env also the Python left per step (env.step's time minus its compiled call's, where the step
-runs on one thread). Actions are
+env also the Python left per step (env.step's CPU time minus its compiled call's, where the
+step runs on one thread). Actions are
 hover plus small noise, so episodes run their full length (with autoresets).
 
 --peer l2f (the optional extra `bench`: pip install -e ".[bench]") also times l2f's vector full
@@ -56,16 +56,23 @@ def bench_vector(batch: int, args) -> dict:
     from arsquad.sim.dynamics import thread_count
 
     if batch < PARALLEL_MIN_ENVS or thread_count() == 1:  # one thread: the rest of the step is Python
-        row["python_us_per_step"] = round(1e6 * (elapsed / n - _compiled_call_s(env, actions)), 1)
+        row["python_us_per_step"] = round(1e6 * _python_per_step_s(env, actions), 1)
     return row
 
 
-def _compiled_call_s(env, actions: np.ndarray, calls: int = 300) -> float:
-    """Wall seconds of the vector env step's compiled call alone (envs.kernels.step_block on the
-    env's own arrays, one thread, no autoreset), the state put back after each call (the time
-    that takes measured apart and taken off): env.step's time minus this is its Python."""
+def _python_per_step_s(env, actions: np.ndarray, calls: int = 300) -> float:
+    """CPU seconds per env.step beyond its compiled call (envs.kernels.step_block on the env's own
+    arrays, no autoreset, the state put back after each call and the time that takes measured
+    apart): the Python left per step. CPU time, not wall time, so that a busy machine's waits
+    are not counted as Python. An upper bound: the repeated call on the same states is the
+    kindest case for the CPU's caches and branch predictor."""
     from arsquad.envs import kernels as ek
 
+    clock = time.process_time
+    t0 = clock()
+    for _ in range(calls):
+        env.step(actions)
+    step_s = (clock() - t0) / calls
     n = env.num_envs
     a = np.ascontiguousarray(actions, dtype=np.float64)
     rows = list(env._rows)
@@ -78,15 +85,15 @@ def _compiled_call_s(env, actions: np.ndarray, calls: int = 300) -> float:
         for r, s in zip(rows[:4], saved):
             np.copyto(r, s)
 
-    t0 = time.perf_counter()
+    t0 = clock()
     for _ in range(calls):
         ek.step_block(*rows, a, *outs, False, *env._shared)
         restore()
-    t1 = time.perf_counter()
+    t1 = clock()
     for _ in range(calls):
         restore()
-    t2 = time.perf_counter()
-    return ((t1 - t0) - (t2 - t1)) / calls
+    t2 = clock()
+    return step_s - ((t1 - t0) - (t2 - t1)) / calls
 
 
 def bench_single(args) -> dict:
