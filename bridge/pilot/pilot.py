@@ -1,8 +1,10 @@
 """The policy pilot: flies a policy file through MAVLink against a real or simulated autopilot.
 
 The flight, autopilot-neutral: wait for an autopilot heartbeat (a quadrotor), ask for
-AUTOPILOT_VERSION (is it arsquad's vehicle? only that one takes `motors` setpoints), check the
-policy's control level can be flown, request the telemetry it needs at its control rate; then
+AUTOPILOT_VERSION (is it arsquad's vehicle? only that one takes `motors` setpoints; one that never
+came leaves the autopilot unconfirmed: `identify`), check the policy's control level can be
+flown, request the telemetry it needs at its control rate (every request re-sent until its
+evidence comes, within a bounded time: `requests`); then
 the autopilot's own sequence (`px4.Px4Sequence`) arms, takes off to the task's start height and
 switches to offboard control, and the policy flies: each new pair of LOCAL_POSITION_NED +
 ATTITUDE_QUATERNION becomes the observation (`telemetry`, through the frames module), the one
