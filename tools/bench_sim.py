@@ -13,7 +13,9 @@ hover plus small noise, so episodes run their full length (with autoresets).
 loop (step, reward, termination, observation, resets of the ended environments) with its RK4 at
 dt = 10 ms, at the same batch sizes in the same run, and prints arsquad's simulated seconds per
 wall second as a multiple of l2f's. Both use the same number of threads: NUMBA_NUM_THREADS if
-set (also given to l2f as OMP_NUM_THREADS), else the machine's cores.
+set (also given to l2f as OMP_NUM_THREADS), else the machine's cores. --crossover times the
+vector env on one and on two threads over batch sizes (where envs.vector.PARALLEL_MIN_ENVS
+comes from).
 """
 
 from __future__ import annotations
@@ -174,6 +176,36 @@ def _row(name: str, steps_per_s: float, spec, before=None) -> dict:
     }
 
 
+def crossover(args, batches=(64, 128, 256, 512, 1024, 2048, 4096)) -> None:
+    """Vector env steps per second on one thread and split over two, over batch sizes (where
+    envs.vector.PARALLEL_MIN_ENVS comes from)."""
+    import os
+
+    from arsquad.envs import vector
+
+    saved, saved_env = vector.PARALLEL_MIN_ENVS, os.environ.get("NUMBA_NUM_THREADS")
+    vector.PARALLEL_MIN_ENVS = 1
+    try:
+        print(f"{'batch':>6} {'1 thread steps/s':>17} {'2 threads steps/s':>18}")
+        for batch in batches:
+            rates = []
+            for threads in ("1", "2"):
+                os.environ["NUMBA_NUM_THREADS"] = threads
+                env = gym.make_vec("arsquad/Hover-v0", num_envs=batch, vectorization_mode="vector_entry_point",
+                                   vehicle=args.vehicle, control=args.control, randomize_init=True)  # fmt: skip
+                env.reset(seed=0)
+                actions = (env.hover_action + np.random.default_rng(0).normal(0, 0.01, (batch, 4))).astype(np.float32)
+                n, elapsed = _time_loop(lambda: env.step(actions), args.seconds)
+                rates.append(n * batch / elapsed)
+            print(f"{batch:>6} {rates[0]:>17,.0f} {rates[1]:>18,.0f}", flush=True)
+    finally:
+        vector.PARALLEL_MIN_ENVS = saved
+        if saved_env is None:
+            os.environ.pop("NUMBA_NUM_THREADS", None)
+        else:
+            os.environ["NUMBA_NUM_THREADS"] = saved_env
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--vehicle", default="x500")
@@ -181,11 +213,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seconds", type=float, default=2.0, help="wall time per measurement")
     p.add_argument("--batches", default="1,64,1024,4096")
     p.add_argument("--peer", choices=("l2f",), help="also time this peer simulator in the same run")
+    p.add_argument("--crossover", action="store_true", help="only time vector env steps on 1 and 2 threads over batch sizes")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     from arsquad.warmup import warm
 
     warm()  # compiled before any timing (a no-op when tools/setup.sh warmed numba's cache)
+    if args.crossover:
+        crossover(args)
+        return
     batches = [int(b) for b in args.batches.split(",")]
     rows = [bench_vector(b, args) for b in batches] + [bench_single(args)]
     peers = [bench_l2f(b, args) for b in batches] if args.peer == "l2f" else []
