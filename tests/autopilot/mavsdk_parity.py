@@ -1,9 +1,10 @@
 """One MAVSDK scenario, run against any PX4-like autopilot, with every datagram recorded.
 
-    autopilot --udpout--> RecordingRelay (127.0.0.1:listen) --> mavsdk_server (udpin, 127.0.0.1:client)
-    autopilot <---------- RecordingRelay <------------------- mavsdk_server's replies
+    autopilot --udpout--> Relay (127.0.0.1:listen) --> mavsdk_server (udpin, 127.0.0.1:client)
+    autopilot <---------- Relay <------------------- mavsdk_server's replies
 
-The relay records each datagram with its wall time and direction; `exchange()` decodes them with
+The relay (tests/pilot/relay.py, recording, no impairment) records each datagram with its wall
+time and direction; `exchange()` decodes them with
 pymavlink into what a client can see: the messages the autopilot sends and their rates in its
 own time, every COMMAND_ACK (command, result), the flight-mode and landed-state sequences, the
 STATUSTEXTs, the parameter answers, the SYS_STATUS health bits, HOME_POSITION, AUTOPILOT_VERSION,
@@ -20,10 +21,7 @@ import asyncio
 import contextlib
 import math
 import os
-import selectors
-import socket
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,59 +32,15 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from conftest import free_ports, subprocess_vehicle  # noqa: E402
 from test_mavsdk import connect, first, mavsdk_server  # noqa: E402
 
 from bridge.modes import decode_custom_mode  # noqa: E402
+from tests.pilot.relay import Relay  # noqa: E402
 
 TAKEOFF_ALT_M = 5.0
 OFFBOARD_S = 3.0  # autopilot (simulated) seconds of offboard position setpoints
-
-
-class RecordingRelay:
-    """Forwards UDP both ways between an autopilot and a client, recording every datagram as
-    (wall s, "in" autopilot->client / "out" client->autopilot, bytes). Bound to 127.0.0.1."""
-
-    def __init__(self, listen_port: int, client_port: int) -> None:
-        self.listen_port = listen_port
-        self.client_port = client_port
-        self.records: list[tuple[float, str, bytes]] = []
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._autopilot_addr = None
-
-    def __enter__(self) -> RecordingRelay:
-        self._listen = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._listen.bind(("127.0.0.1", self.listen_port))
-        self._forward = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._forward.bind(("127.0.0.1", 0))
-        self._thread = threading.Thread(target=self._run, name="recording-relay", daemon=True)
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self._listen.close()
-        self._forward.close()
-
-    def _run(self) -> None:
-        sel = selectors.DefaultSelector()
-        sel.register(self._listen, selectors.EVENT_READ, "in")
-        sel.register(self._forward, selectors.EVENT_READ, "out")
-        while not self._stop.is_set():
-            for key, _ in sel.select(0.05):
-                try:
-                    data, addr = key.fileobj.recvfrom(65535)
-                except OSError:
-                    continue
-                self.records.append((time.monotonic(), key.data, data))
-                if key.data == "in":
-                    self._autopilot_addr = addr
-                    self._forward.sendto(data, ("127.0.0.1", self.client_port))
-                elif self._autopilot_addr is not None:
-                    self._listen.sendto(data, self._autopilot_addr)
-        sel.close()
 
 
 @dataclass
@@ -300,7 +254,7 @@ def fly(listen_port: int, speed: float, timeout_s: float) -> Exchange:
     """Run the scenario through a recording relay on listen_port (where the autopilot sends)."""
     client_port = free_ports(1)
     notes: list = []
-    with RecordingRelay(listen_port, client_port) as relay, mavsdk_server(client_port) as (srv, grpc_port):
+    with Relay(listen_port, client_port, record=True) as relay, mavsdk_server(client_port) as (srv, grpc_port):
         try:
             asyncio.run(asyncio.wait_for(scenario(grpc_port, notes, speed), timeout_s))
         except Exception as exc:  # the exchange so far still says what went wrong

@@ -1,30 +1,14 @@
-"""The delay relay used for the pilot's latency checks: the queue releases items after the delay in
-order, and over real sockets a datagram arrives no sooner than the delay, both ways."""
+"""The relay used for the pilot's latency checks and the MAVSDK parity recordings (one link
+emulation: bridge.link_emulation, tested on its own in tests/autopilot/test_link_emulation.py):
+over real sockets a datagram arrives no sooner than the delay, both ways; a lost one never; with
+recording on, both directions are recorded as they reached the relay."""
 
 import socket
 import time
 
-import pytest
-
-from tests.pilot.relay import DelayQueue, DelayRelay
+from bridge.link_emulation import LinkSettings
+from tests.pilot.relay import DelayRelay, Relay
 from tests.pilot.sim_helpers import free_udp_port
-
-
-def test_queue_releases_after_the_delay_in_push_order():
-    q = DelayQueue(0.010)
-    q.push(1.000, "a")
-    q.push(1.002, "b")
-    q.push(1.002, "c")
-    assert q.pop_due(1.0099) == []
-    assert q.pop_due(1.010) == ["a"]
-    assert q.next_due_s() == pytest.approx(1.012)
-    assert q.pop_due(1.5) == ["b", "c"]
-    assert q.next_due_s() is None
-
-
-def test_queue_rejects_a_negative_delay():
-    with pytest.raises(ValueError, match="delay must be >= 0"):
-        DelayQueue(-0.001)
 
 
 def test_relay_delays_both_ways_over_udp():
@@ -44,3 +28,32 @@ def test_relay_delays_both_ways_over_udp():
         pilot.sendto(b"setpoint", relay_addr)
         data, _ = autopilot.recvfrom(100)
         assert data == b"setpoint" and time.perf_counter() - t1 >= delay_s
+
+
+def test_relay_loses_what_its_settings_lose_and_records_both_ways():
+    relay_port, client_port = free_udp_port(), free_udp_port()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as autopilot, \
+         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client, \
+         Relay(relay_port, client_port, record=True) as clean:  # fmt: skip
+        client.bind(("127.0.0.1", client_port))
+        client.settimeout(2.0)
+        autopilot.settimeout(2.0)
+        autopilot.sendto(b"heartbeat", ("127.0.0.1", relay_port))
+        data, relay_addr = client.recvfrom(100)
+        client.sendto(b"command", relay_addr)
+        assert data == b"heartbeat" and autopilot.recvfrom(100)[0] == b"command"
+    assert [(d, b) for _, d, b in clean.records] == [("in", b"heartbeat"), ("out", b"command")]
+    relay_port, client_port = free_udp_port(), free_udp_port()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as autopilot, \
+         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client, \
+         Relay(relay_port, client_port, LinkSettings(loss=1.0)) as dead:  # fmt: skip
+        client.bind(("127.0.0.1", client_port))
+        client.settimeout(0.3)
+        for _ in range(20):
+            autopilot.sendto(b"telemetry", ("127.0.0.1", relay_port))
+        try:
+            client.recvfrom(100)
+            raise AssertionError("a datagram crossed a link that loses all")
+        except socket.timeout:
+            pass
+    assert dead.emulators["in"].dropped == 20 and dead.forwarded == 0
