@@ -43,6 +43,10 @@ from arsquad.tasks.core import O
 from arsquad.tasks.episode import EpisodeSpec
 from arsquad.tasks.trace import save_traces
 
+# libyaml's emitter where PyYAML has it: the same text as yaml.safe_dump, about 4x faster (a
+# checkpoint is written at every evaluation)
+_YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
 LOG_COLUMNS = (
     "iteration", "timesteps", "wall_s", "reward_mean", "reward_std", "reward_min", "reward_max",
     "sigma_r", "eval_return", "eval_success_rate",
@@ -145,7 +149,7 @@ class Trainer:
             "rng_state": s.rng_state,
             "last_eval": self.last_eval,
         }
-        policy_io.atomic_write_text(self.run_dir / "checkpoint.yaml", yaml.safe_dump(data, sort_keys=False))
+        policy_io.atomic_write_text(self.run_dir / "checkpoint.yaml", yaml.dump(data, Dumper=_YAML_DUMPER, sort_keys=False))
         self._write_log()
 
     def _load_checkpoint(self, path: Path) -> None:
