@@ -65,13 +65,15 @@ class TraceRecorder:
 
 
 def save_traces(path: str | Path, traces: dict[int, Trace]) -> None:
-    """Several traces (by episode index) in one .npz, written atomically."""
+    """Several traces (by episode index) in one .npz, written atomically. Not compressed: flight
+    data compresses by under 10 % and zlib cost two thirds of the write (a training run writes
+    one file per evaluation)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"ep{i}__{f.name}": getattr(t, f.name) for i, t in traces.items() for f in fields(Trace)}
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
     os.close(fd)
-    np.savez_compressed(tmp, **arrays)
+    np.savez(tmp, **arrays)
     os.replace(tmp, path)
 
 
