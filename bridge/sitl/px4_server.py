@@ -287,10 +287,14 @@ class Px4SimServer:
     def _send(self, msgs: list) -> None:
         self._conn.sendall(self.reply_frames(msgs))
 
-    def _read(self, wait: bool) -> bool | None:
-        """Take what PX4 sent: wait for it (up to the socket's lockstep timeout) or only what is
-        there; False when PX4 hung up, None when nothing came."""
+    def _read(self, wait: bool, within_s: float | None = None) -> bool | None:
+        """Take what PX4 sent: wait for it (up to the socket's lockstep timeout, or `within_s`)
+        or only what is there; False when PX4 hung up, None when nothing came."""
         try:
+            if within_s is not None:  # rare: the rest of a step's timeout, after another message
+                if not select.select([self._conn], [], [], max(within_s, 0.0))[0]:
+                    return None
+                wait = False
             data = self._conn.recv(65536) if wait else self._conn.recv(65536, socket.MSG_DONTWAIT)
         except (BlockingIOError, TimeoutError):  # nothing within the timeout (SO_RCVTIMEO), or now
             return None
@@ -360,12 +364,14 @@ class Px4SimServer:
                 alive = True
                 if lockstep:
                     deadline = waited + self.lockstep_timeout_s
+                    within = None  # the first read blocks in recv() (SO_RCVTIMEO: the whole timeout)
                     while not sim.answered():
-                        got = self._read(wait=True)  # blocks in recv() until PX4 sends
+                        got = self._read(wait=True, within_s=within)
                         if got is False:
                             alive = False
                             break
-                        if got is None or time.monotonic() >= deadline:  # None: a whole timeout, nothing came
+                        within = deadline - time.monotonic()
+                        if got is None or within <= 0:  # nothing came in time
                             if not sim.answered():
                                 stats.lockstep_timeouts += 1
                             break

@@ -94,6 +94,9 @@ def test_lockstep_exchange_with_a_scripted_px4():
                 assert px4.next_sensor(0.15) is None
             if step != SKIP_STEP:
                 px4.answer(sensor.time_usec)
+            else:  # another message while the server waits: its deadline still holds (0.3 s, not 0.2 + 0.3)
+                time.sleep(0.2)
+                px4.send(mavlink.MAVLink_heartbeat_message(0, 12, 0, 0, 0, 3))
     finally:
         px4.sock.close()
         thread.join(5.0)
@@ -110,7 +113,7 @@ def test_lockstep_exchange_with_a_scripted_px4():
     assert hsq[-1].alt > hsq[0].alt  # 1.21x hover thrust: it climbs
     # the step after the skipped one came only after the lockstep timeout
     arrival = {m.time_usec: t for t, m in px4.received if m.get_type() == "HIL_SENSOR"}
-    assert arrival[STEP_US * (SKIP_STEP + 2)] - arrival[STEP_US * (SKIP_STEP + 1)] == pytest.approx(0.3, abs=0.15)
+    assert arrival[STEP_US * (SKIP_STEP + 2)] - arrival[STEP_US * (SKIP_STEP + 1)] == pytest.approx(0.3, abs=0.1)
     assert sim.armed and sim.position_enu_m[2] > 0.0
 
 
