@@ -213,7 +213,9 @@ def airframe_params(params: VehicleParams) -> list[tuple[str, float | int, str]]
 def _value(v: float | int) -> str:
     if isinstance(v, (int, np.integer)):
         return str(int(v))
-    text = f"{float(v) + 0.0:.6g}"  # + 0.0: no "-0"
+    # rounded to 12 digits first: the last bits of a gain from a matrix inverse differ between
+    # numpy/LAPACK builds, and a value near a 6-digit boundary (0.2000025) must not flip with them
+    text = f"{float(f'{float(v):.12g}') + 0.0:.6g}"  # + 0.0: no "-0"
     return text if any(c in text for c in ".e") else text + ".0"
 
 
