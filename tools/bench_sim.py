@@ -5,7 +5,7 @@
 Prints, for the native vector env at batch 1, 64, 1024 and 4096 and for the single env, env
 steps per second and simulated seconds per wall second, with the physics and control rates, and
 the figures measured before the fused kernels of issue 10 (BEFORE, x500 motors); for the vector
-env also the Python left per step (env.step's CPU time minus its compiled call's, where the
+env also the Python left per step (env.step's CPU time outside its compiled call, where the
 step runs on one thread). Actions are
 hover plus small noise, so episodes run their full length (with autoresets).
 
@@ -63,39 +63,29 @@ def bench_vector(batch: int, args) -> dict:
 
 
 def _python_per_step_s(env, actions: np.ndarray, calls: int = 300) -> float:
-    """CPU seconds per env.step beyond its compiled call (envs.kernels.step_block on the env's own
-    arrays, no autoreset, the state put back after each call and the time that takes measured
-    apart): the Python left per step. CPU time, not wall time, so that a busy machine's waits
-    are not counted as Python. An upper bound: the repeated call on the same states is the
-    kindest case for the CPU's caches and branch predictor."""
+    """CPU seconds per env.step outside its compiled call (envs.kernels.step_block, timed inside
+    the very steps): the Python left per step. CPU time, not wall time, so that a busy machine's
+    waits are not counted as Python."""
     from arsquad.envs import kernels as ek
 
     clock = time.process_time
-    t0 = clock()
-    for _ in range(calls):
-        env.step(actions)
-    step_s = (clock() - t0) / calls
-    n = env.num_envs
-    a = np.ascontiguousarray(actions, dtype=np.float64)
-    rows = list(env._rows)
-    rows[4] = np.zeros(n, dtype=bool)  # no env autoresets: every env steps
-    saved = [r.copy() for r in rows[:4]]
-    outs = (np.empty((n, 13), np.float32), np.empty(n), np.empty(n, bool), np.empty(n, bool),
-            np.empty((n, ek.I.SIZE)), np.empty((n, ek.B.SIZE), bool))  # fmt: skip
+    kernel, inside = ek.step_block, [0.0]
 
-    def restore():
-        for r, s in zip(rows[:4], saved):
-            np.copyto(r, s)
+    def timed(*args):
+        t0 = clock()
+        out = kernel(*args)
+        inside[0] += clock() - t0
+        return out
 
-    t0 = clock()
-    for _ in range(calls):
-        ek.step_block(*rows, a, *outs, False, *env._shared)
-        restore()
-    t1 = clock()
-    for _ in range(calls):
-        restore()
-    t2 = clock()
-    return step_s - ((t1 - t0) - (t2 - t1)) / calls
+    ek.step_block = timed
+    try:
+        t0 = clock()
+        for _ in range(calls):
+            env.step(actions)
+        total = clock() - t0
+    finally:
+        ek.step_block = kernel
+    return (total - inside[0]) / calls
 
 
 def bench_single(args) -> dict:
