@@ -61,7 +61,7 @@ def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: 
     error = "" if summary else (p.stderr.strip().splitlines() or [f"exit {p.returncode}"])[-1]
     counts = re.search(r"sent (\d+) dropped, (\d+) delayed; received (\d+) dropped, (\d+) delayed", sim_output)
     return {"policy": policy, "seed": seed, "class": classify(summary, sim_output, error), "summary": summary,
-            "error": error, "wall_s": time.monotonic() - t0,
+            "error": error, "wall_s": time.monotonic() - t0, "pilot_log": p.stderr.splitlines()[-40:],
             "link_counts": list(map(int, counts.groups())) if counts else None}  # fmt: skip
 
 

@@ -141,6 +141,9 @@ class Px4Sequence:
             try:
                 link.wait_for(lambda: not link.armed, 3.0, "auto-disarm")
             except PilotError:
-                link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-                link.wait_for(lambda: not link.armed, 3.0, "disarm")
+                try:
+                    link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+                    link.wait_for(lambda: not link.armed, 3.0, "disarm")
+                except PilotError as exc:  # landed all the same: say so, and that it is still armed
+                    link.event(f"after touchdown: {exc}", "ERROR")
         return True, not link.armed
