@@ -56,13 +56,15 @@ def position_velocity_ned(time_boot_ms, positions_ned_m, span_s: float = POSITIO
         raise ValueError(f"need n times and (n, 3) positions, got {t_ms.shape} and {p.shape}")
     if span_s <= 0:
         raise ValueError(f"span_s must be > 0, got {span_s}")
-    t_ms, first = np.unique(t_ms, return_index=True)  # a repeated message counts once
-    p = p[first]
-    recent = t_ms >= t_ms[-1] - 1000.0 * span_s if len(t_ms) else np.zeros(0, dtype=bool)
-    if recent.sum() < MIN_POSITION_SAMPLES:
+    if len(t_ms) < MIN_POSITION_SAMPLES:
         return None
-    t = (t_ms[recent] - t_ms[-1]) / 1000.0
-    dt = t - t.mean()
+    _, first = np.unique(t_ms, return_index=True)  # a repeated message counts once
+    t_ms, p = t_ms[first], p[first]
+    recent = t_ms >= t_ms[-1] - 1000.0 * span_s
+    if np.count_nonzero(recent) < MIN_POSITION_SAMPLES:
+        return None
+    t = t_ms[recent]
+    dt = (t - t.mean()) / 1000.0
     return (dt @ (p[recent] - p[recent].mean(axis=0))) / (dt @ dt)
 
 
