@@ -18,6 +18,8 @@ import csv
 import datetime as _dt
 import io
 import math
+import queue
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,6 +103,50 @@ class TrainResult:
     reached_target: bool
 
 
+class _FileWriter:
+    """Writes files on one background thread, in the order given, each atomically
+    (policy.atomic_write_text: a temporary file, fsync, rename), so that the disk's fsync waits
+    (a few ms each, two per checkpoint) overlap the next iterations instead of stalling them.
+    flush() waits for every write so far and raises the first error."""
+
+    def __init__(self) -> None:
+        self._queue: queue.Queue = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+
+    def write(self, path: Path, text: str) -> None:
+        self._raise()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="arsquad-run-writer", daemon=True)
+            self._thread.start()
+        self._queue.put((path, text))
+
+    def flush(self) -> None:
+        """Wait for every write so far (the thread then ends; a later write starts another)."""
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        self._raise()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            path, text = item
+            try:
+                if self._error is None:  # after a failure, the later files are not written
+                    policy_io.atomic_write_text(path, text)
+            except BaseException as e:  # noqa: BLE001 - handed to the trainer's thread by flush()
+                self._error = e
+
+
 class Trainer:
     """A stateful shell around algorithm.iterate: the run folder, evaluation, logging."""
 
@@ -114,6 +160,7 @@ class Trainer:
         self.rows: list[dict] = []
         self.wall_s = 0.0  # wall time of earlier sessions of a resumed run
         self.last_eval: dict = {}
+        self._writer = _FileWriter()  # checkpoints and the log; every run() returns with them on disk
 
     # ---- run folder ---------------------------------------------------------------------------
     @classmethod
@@ -149,7 +196,7 @@ class Trainer:
             "rng_state": s.rng_state,
             "last_eval": self.last_eval,
         }
-        policy_io.atomic_write_text(self.run_dir / "checkpoint.yaml", yaml.dump(data, Dumper=_YAML_DUMPER, sort_keys=False))
+        self._writer.write(self.run_dir / "checkpoint.yaml", yaml.dump(data, Dumper=_YAML_DUMPER, sort_keys=False))
         self._write_log()
 
     def _load_checkpoint(self, path: Path) -> None:
@@ -184,7 +231,7 @@ class Trainer:
         writer = csv.DictWriter(buf, fieldnames=LOG_COLUMNS, lineterminator="\n")
         writer.writeheader()
         writer.writerows(self.rows)
-        policy_io.atomic_write_text(self.run_dir / "log.csv", buf.getvalue())
+        self._writer.write(self.run_dir / "log.csv", buf.getvalue())
 
     # ---- training -----------------------------------------------------------------------------
     def _session_s(self) -> float:
@@ -252,7 +299,10 @@ class Trainer:
         except KeyboardInterrupt:
             self._checkpoint()  # the last complete iteration; --resume continues from it
             raise
+        finally:
+            self._writer.flush()  # whatever happened, what was checkpointed is on disk
         self._checkpoint()
+        self._writer.flush()
         done = self.state.iteration >= cfg.ars.iterations or (until_success and reached)
         policy = self.current_policy()
         if done:
