@@ -40,10 +40,10 @@ _OBS = O.SIZE
 # handful of episodes; tools/bench_train.py --crossover measures it (on the busy 2-core machine
 # it was measured on, the second core was rarely free below 256 episodes)
 PARALLEL_MIN_EPISODES = 16
-# blocks per thread a fused rollout is cut into: episodes of one batch end at different steps (an
-# early crash is cheap), so two halves load two threads unevenly; the threads take smaller blocks
-# as they come free (tools/bench_train.py --crossover measures it)
-BLOCKS_PER_THREAD = 4
+# blocks per thread a fused rollout is cut into (more than 1: the threads take smaller blocks as
+# they come free, for episodes of uneven length). 4 cost 12 % more CPU and 17 % more wall time in
+# training (x500-motors seed 0, 4 runs each, busy machine) than 1, so 1: one block per thread
+BLOCKS_PER_THREAD = 1
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
