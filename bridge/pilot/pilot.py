@@ -98,6 +98,9 @@ class PilotConfig:
     # ArduCopter, policy on arsquad's own vehicle
     yaw: str = "auto"
     retry: Retry = field(default_factory=Retry)  # commands, streams, AUTOPILOT_VERSION, parameters
+    # the hand-back's commands after a trip: re-sent sooner (a mode switch is idempotent, and the
+    # vehicle flies the policy's last setpoint until it comes)
+    safety_retry: Retry = field(default_factory=lambda: Retry(first_wait_s=0.05, max_wait_s=0.5))
     # lockstep: the last setpoint goes again when the telemetry it steps to has not come within
     # this (a lost setpoint or a lost step; the vehicle knows a repeat by its time stamp)
     lockstep_resend_s: float = 0.05
@@ -435,11 +438,15 @@ class Pilot:
         if tripped:
             self.link.event(f"safety: {reason}", "WARN")
         c = self.config
+        if tripped:
+            self.link.retry = c.safety_retry
         try:
             return self.sequence.hand_back(tripped, c.limits.on_trip, c.land_after, c.land_timeout_s)
         except PilotError as exc:  # e.g. no ACK through a dead link: say so, report what is known
             self.link.event(f"hand-back: {exc}", "ERROR")
             return False, not self.link.armed
+        finally:
+            self.link.retry = c.retry
 
     def fly(self) -> FlightResult:
         """The whole flight; opens and closes the connection."""

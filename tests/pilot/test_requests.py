@@ -250,3 +250,29 @@ def test_param_set_waits_for_its_own_echo_not_an_earlier_reads(fake):
     with pytest.raises(PilotError, match="no PARAM_VALUE echo for setting MIS_TAKEOFF_ALT"):
         link2.set_param("MIS_TAKEOFF_ALT", 10.0)
     assert link2.read_param("NO_SUCH") is None
+
+
+def test_a_trip_hands_back_with_the_sooner_safety_retry():
+    """After a safety trip the hand-back's commands are re-sent on PilotConfig.safety_retry (the
+    vehicle flies the policy's last setpoint until the mode switch arrives); otherwise, and
+    afterwards, on the ordinary schedule."""
+    from arsquad.ars.policy import load
+    from arsquad.sim.vehicle import load_vehicle
+    from arsquad.tasks.config import load_task
+    from bridge.pilot.pilot import Pilot, PilotConfig
+    from tests.pilot.sim_helpers import ROOT
+
+    config = PilotConfig()
+    p = Pilot(load(ROOT / "policies/hover-x500-ctbr.yaml"), load_vehicle("x500"), load_task("hover"), config, log=lambda *_: None)
+    seen = []
+
+    class Sequence:
+        def hand_back(self, tripped, on_trip, land_after, land_timeout_s):
+            seen.append((tripped, p.link.retry))
+            return True, True
+
+    p.sequence = Sequence()
+    assert p.hand_back("tilt 61.0 deg over the 60 deg limit") == (True, True)
+    assert p.hand_back("duration") == (True, True)
+    assert seen == [(True, config.safety_retry), (False, config.retry)] and p.link.retry == config.retry
+    assert config.safety_retry.first_wait_s < config.retry.first_wait_s and config.safety_retry.total_s == config.retry.total_s
