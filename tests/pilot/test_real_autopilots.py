@@ -22,15 +22,24 @@ from tests.pilot.real_flights import CASES, ROOT, fly_case, running
 from tests.real_autopilots import arducopter_binary, free_ardupilot_instance
 
 RMS_LIMIT_M = 0.25
-# PX4 SIH: not yet the issue's 0.25 m. PX4's own estimate there is inconsistent (a flight in CI:
-# LOCAL_POSITION_NED east velocity +0.4..+0.8 m/s for 10 s while its east position moved
-# -0.03 m/s; PX4's own Hold on SIH: 0.20 m RMS), and the policy flies on that estimate:
-# 0.11-0.42 m RMS over nine flights. This bound catches a policy that no longer holds at all.
+# PX4 SIH: not yet the issue's 0.25 m, and the cause is PX4's own estimate (bridge/pilot/README.md,
+# "PX4 SIH"): on SIH, EKF2's velocity is off SIH's truth by up to 0.5 m/s for seconds (its own GNSS
+# velocity innovation stays that large) and its tilt by up to 2 deg, in PX4's own hold as well, at
+# half speed as at full; the policy flies on that velocity: 0.18-0.46 m RMS (five flights today,
+# nine before: 0.11-0.42). With the velocity taken from the slope of PX4's own positions
+# (telemetry.position_velocity_ned) the same flights held 0.06-0.27 m, and this test itself, in a
+# copy of the tree whose pilot takes that slope under the policy (`--velocity position`, not in
+# bridge/pilot yet), passed 0.25 m in 15 of 15 flights (0.07-0.24 m). Once the pilot has it, this
+# case flies with it and asserts RMS_LIMIT_M; until then this bound catches a policy that no
+# longer holds at all.
 SIH_RMS_LIMIT_M = 0.6
 
 
 def check_flight(summary: dict, rrd, rms_limit_m: float = RMS_LIMIT_M) -> None:
     log = summary["log"][-3000:]
+    print(f"{summary['autopilot']}: RMS {summary['rms_position_error_m']:.3f} m, max {summary['max_position_error_m']:.3f} m, "
+          f"thrust scale {summary['thrust_scale']:.4f}, {summary['steps']} steps in {summary['duration_s']:.2f} s, "
+          f"end {summary['end_reason']}")  # fmt: skip
     assert summary["end_reason"] == "duration", log
     # 10 s at 50 Hz in the autopilot's time: the pilot kept up (a missed sample makes a step longer)
     assert summary["steps"] >= 490 and 9.5 <= summary["duration_s"] <= 11.5, log
@@ -40,8 +49,6 @@ def check_flight(summary: dict, rrd, rms_limit_m: float = RMS_LIMIT_M) -> None:
     verify = subprocess.run([str(rerun) if rerun.exists() else "rerun", "rrd", "verify", str(rrd)],
                             capture_output=True, text=True, timeout=60)  # fmt: skip
     assert verify.returncode == 0, verify.stderr[-1000:]
-    print(f"{summary['autopilot']}: RMS {summary['rms_position_error_m']:.3f} m, max {summary['max_position_error_m']:.3f} m, "
-          f"thrust scale {summary['thrust_scale']:.4f}")  # fmt: skip
 
 
 def test_x500_ctbr_flies_px4_on_arsquads_x500(tmp_path):
