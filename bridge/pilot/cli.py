@@ -29,6 +29,9 @@ def add_parser(sub) -> None:
     p.add_argument("--yaw", choices=("auto", "policy", "hold"), default="auto",
                    help="policy: its yaw-rate action flies; hold: yaw rate 0 and the policy sees no heading error; "
                         "auto (default): hold on PX4 and ArduCopter, policy on arsquad sim (bridge/pilot/README.md)")
+    p.add_argument("--velocity", choices=("estimate", "position"), default="estimate",
+                   help="estimate (default): the autopilot's own velocity; position: the slope of its last 0.1 s of "
+                        "positions (PX4 SIH, whose estimated velocity is biased: bridge/pilot/README.md)")
     p.add_argument("--vehicle", help="vehicle whose action mapping the policy uses (default: the policy's)")
     p.add_argument("--rrd", metavar="FILE", help="write a Rerun recording of the flight")
     p.add_argument("--plot", metavar="PNG", help="write the flight-summary figure (paper Fig. 3)")
@@ -65,7 +68,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         max_tilt_deg=args.max_tilt, max_speed_m_s=args.max_speed, on_trip=args.on_trip,
     )  # fmt: skip
     config = PilotConfig(connect=args.connect or DEFAULT_CONNECT, duration_s=args.duration, limits=limits,
-                         land_after=not args.no_land, yaw=args.yaw, heartbeat_wait_s=args.heartbeat_wait)  # fmt: skip
+                         land_after=not args.no_land, yaw=args.yaw, heartbeat_wait_s=args.heartbeat_wait,
+                         velocity=args.velocity)  # fmt: skip
     log = (lambda text: print(text, file=sys.stderr)) if args.json else print
     live = None
     if args.connect_viewer:  # streamed while flying, in columns from a buffer (bridge of viz)

@@ -15,6 +15,7 @@ landing, lands and disarms.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import time
@@ -35,8 +36,9 @@ from bridge.pilot.px4 import Px4Sequence
 from bridge.pilot.requests import Request, Retry
 from bridge.pilot.safety import SafetyLimits, safety_trip
 from bridge.pilot.setpoint import checked_action, setpoint_message, thrust_scale
-from bridge.pilot.telemetry import heading_aligned, state_from_telemetry, yaw_enu_rad
+from bridge.pilot.telemetry import heading_aligned, position_velocity_ned, state_from_telemetry, yaw_enu_rad
 
+POSITION_HISTORY = 16  # LOCAL_POSITION_NED samples kept for velocity "position" (0.3 s at 50 Hz)
 HOVER_SAMPLE_S = 1.0  # autopilot seconds of steady hold whose thrust setpoints give PX4's hover thrust
 SEQUENCES = {"PX4": Px4Sequence, "arsquad sim": Px4Sequence, "ArduCopter": ArduCopterSequence}
 
@@ -97,6 +99,10 @@ class PilotConfig:
     # policy's yaw action oscillated there; bridge/pilot/README.md); "auto": hold on PX4 and
     # ArduCopter, policy on arsquad's own vehicle
     yaw: str = "auto"
+    # "estimate": LOCAL_POSITION_NED's own velocity; "position": under the policy, the slope of its
+    # last 0.1 s of positions (telemetry.position_velocity_ned; PX4 SIH's EKF2 velocity is biased
+    # by up to 0.5 m/s against its own position and the truth: bridge/pilot/README.md, "PX4 SIH")
+    velocity: str = "estimate"
     retry: Retry = field(default_factory=Retry)  # commands, streams, AUTOPILOT_VERSION, parameters
     # the hand-back's commands after a trip: re-sent sooner (a mode switch is idempotent, and the
     # vehicle flies the policy's last setpoint until it comes)
@@ -130,6 +136,9 @@ class Pilot:
         self.autopilot_version = None
         self.thrust_scale = 1.0
         self.heading_offset_rad: float | None = None  # set at the policy's start
+        if config.velocity not in ("estimate", "position"):
+            raise PilotError(f"velocity must be estimate or position (got {config.velocity!r})")
+        self._positions: collections.deque = collections.deque(maxlen=POSITION_HISTORY)  # (time_boot_ms, NED m)
         if config.yaw not in ("auto", "policy", "hold"):
             raise PilotError(f"yaw must be auto, policy or hold (got {config.yaw!r})")
         self.lockstep = False
@@ -252,8 +261,15 @@ class Pilot:
         about the vertical so that the policy's start heading is the task's)."""
         latest = self.link.latest
         actuators = latest.get("ACTUATOR_OUTPUT_STATUS") if self.autopilot == "arsquad sim" else None
-        s = state_from_telemetry(latest["LOCAL_POSITION_NED"], latest["ATTITUDE_QUATERNION"],
-                                 actuators, self.params.max_rotor_speed_rad_s)  # fmt: skip
+        lpn = latest["LOCAL_POSITION_NED"]
+        velocity_ned = None
+        if self.config.velocity == "position":
+            if not self._positions or self._positions[-1][0] != lpn.time_boot_ms:
+                self._positions.append((lpn.time_boot_ms, (lpn.x, lpn.y, lpn.z)))
+            if self.heading_offset_rad is not None:  # under the policy only: the takeoff's hold is judged as PX4 sees it
+                velocity_ned = position_velocity_ned(*zip(*self._positions))  # None until 3 samples: the estimate's
+        s = state_from_telemetry(lpn, latest["ATTITUDE_QUATERNION"], actuators, self.params.max_rotor_speed_rad_s,
+                                 velocity_ned_m_s=velocity_ned)  # fmt: skip
         if self.heading_offset_rad is None:
             return s
         if self.yaw_hold:
@@ -294,6 +310,11 @@ class Pilot:
             if self.thrust_scale != 1.0:
                 link.event(f"thrust scaled by {self.thrust_scale:.4f}: the autopilot hovers at {hover_thrust:.4f} ({source}), "
                            f"the policy's {self.params.name} at {self.params.hover_collective_thrust:.4f}")
+        # the task's compiled kernels loaded (or compiled: seconds on a cold numba cache) before the
+        # policy has control, not in its first step while the autopilot flies a stale setpoint
+        warm = self.state()
+        core.step_reward(self.task, warm, core.initial_memory(self.task, warm), np.array([False]))
+        act(self.policy, core.observation(self.task, warm))
         if self.sequence.stream_before_switch:
             end = time.monotonic() + self.config.pre_offboard_setpoints_s
             while time.monotonic() < end:

@@ -102,8 +102,10 @@ class Case:
 CASES = {
     "px4-x500": Case("px4-x500", "hover-x500-ctbr", px4_x500, 3.0),
     # the px4-sih policy flies its own yaw (its preset models SIH's yaw; measured at 3x: RMS 0.20 m
-    # with its yaw, 0.25 m and worse with the heading held), in real time, where it holds 0.11-0.23 m
-    "px4-sih": Case("px4-sih", "hover-px4-sih-ctbr", px4_sih, 1.0, ("--yaw", "policy")),
+    # with its yaw, 0.25 m and worse with the heading held), in real time, on the velocity of PX4's
+    # own positions: on SIH, EKF2's velocity is biased by up to 0.5 m/s (bridge/pilot/README.md,
+    # "PX4 SIH"; 0.18-0.46 m RMS on it, 0.07-0.24 m on the slope)
+    "px4-sih": Case("px4-sih", "hover-px4-sih-ctbr", px4_sih, 1.0, ("--yaw", "policy", "--velocity", "position")),
     # 2x: ArduCopter, arsquad's physics and the pilot share two cores (at 3x the pilot missed about
     # one telemetry sample in seven)
     "ardupilot-x500": Case("ardupilot-x500", "hover-x500-ctbr", ardupilot_x500, 2.0),

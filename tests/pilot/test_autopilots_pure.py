@@ -140,3 +140,37 @@ def test_yaw_mode_is_checked_and_auto_holds_on_real_autopilots():
         pilot.autopilot = autopilot
         assert pilot.yaw_hold is holds
     assert Pilot(policy, params, task, PilotConfig(yaw="hold")).yaw_hold
+
+
+def test_velocity_position_flies_the_slope_of_the_positions_once_the_policy_has_control():
+    """--velocity position: under the policy the state's velocity is the slope of the recent
+    LOCAL_POSITION_NED positions, not the message's own (biased) velocity; before it, the
+    message's; a bad value is refused by name."""
+    from types import SimpleNamespace
+
+    from arsquad.ars.policy import load
+    from arsquad.sim.layout import S
+    from arsquad.tasks.config import load_task
+    from bridge.pilot.pilot import Pilot, PilotConfig
+    from tests.pilot.sim_helpers import ROOT
+
+    policy = load(ROOT / "policies" / "hover-x500-ctbr.yaml")
+    params, task = load_vehicle("x500"), load_task("hover")
+    with pytest.raises(PilotError, match="velocity must be"):
+        Pilot(policy, params, task, PilotConfig(velocity="guess"))
+    pilot = Pilot(policy, params, task, PilotConfig(velocity="position"))
+    pilot.link = SimpleNamespace(latest={})
+    aq = mavlink.MAVLink_attitude_quaternion_message(0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4)
+    true_ned = np.array([0.4, -0.2, -0.1])  # m/s; the message claims +0.5 m/s east more
+    for i in range(8):
+        t_ms = 1000 + 20 * i
+        p = np.array([1.0, 2.0, -10.0]) + true_ned * (t_ms - 1000) / 1000.0
+        lpn = mavlink.MAVLink_local_position_ned_message(t_ms, *p, *(true_ned + [0.0, 0.5, 0.0]))
+        pilot.link.latest = {"LOCAL_POSITION_NED": lpn, "ATTITUDE_QUATERNION": aq}
+        if i == 4:
+            before = pilot.state()  # still in the takeoff: the message's velocity (ENU: east first)
+            np.testing.assert_allclose(before[0, S.VEL], [0.5 - 0.2, 0.4, 0.1], atol=1e-12)
+            pilot.heading_offset_rad = 0.0  # the policy has control from here
+        else:
+            s = pilot.state()
+    np.testing.assert_allclose(s[0, S.VEL], [-0.2, 0.4, 0.1], atol=1e-9)  # the slope, in ENU

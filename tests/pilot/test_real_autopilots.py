@@ -22,17 +22,6 @@ from tests.pilot.real_flights import CASES, ROOT, fly_case, running
 from tests.real_autopilots import arducopter_binary, free_ardupilot_instance
 
 RMS_LIMIT_M = 0.25
-# PX4 SIH: not yet the issue's 0.25 m, and the cause is PX4's own estimate (bridge/pilot/README.md,
-# "PX4 SIH"): on SIH, EKF2's velocity is off SIH's truth by up to 0.5 m/s for seconds (its own GNSS
-# velocity innovation stays that large) and its tilt by up to 2 deg, in PX4's own hold as well, at
-# half speed as at full; the policy flies on that velocity: 0.18-0.46 m RMS (five flights today,
-# nine before: 0.11-0.42). With the velocity taken from the slope of PX4's own positions
-# (telemetry.position_velocity_ned) the same flights held 0.06-0.27 m, and this test itself, in a
-# copy of the tree whose pilot takes that slope under the policy (`--velocity position`, not in
-# bridge/pilot yet), passed 0.25 m in 15 of 15 flights (0.07-0.24 m). Once the pilot has it, this
-# case flies with it and asserts RMS_LIMIT_M; until then this bound catches a policy that no
-# longer holds at all.
-SIH_RMS_LIMIT_M = 0.6
 
 
 def check_flight(summary: dict, rrd, rms_limit_m: float = RMS_LIMIT_M) -> None:
@@ -60,7 +49,7 @@ def test_x500_ctbr_flies_px4_on_arsquads_x500(tmp_path):
 def test_px4_sih_ctbr_flies_px4_sih(tmp_path):
     summary = fly_case(CASES["px4-sih"], tmp_path)
     assert summary["autopilot"] == "PX4"
-    check_flight(summary, tmp_path / "flight.rrd", SIH_RMS_LIMIT_M)
+    check_flight(summary, tmp_path / "flight.rrd")
 
 
 def test_x500_ctbr_flies_arducopter_on_arsquads_x500(tmp_path):
