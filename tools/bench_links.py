@@ -8,7 +8,7 @@ reason) and anything else.
 
     .venv/bin/python tools/bench_links.py [--policies hover-x500-ctbr hover-x500-motors]
         [--flights 10] [--loss 0.1] [--delay-ms 20] [--jitter-ms 10] [--seed 0] [--duration 10]
-        [--json results.json]
+        [--max-tilt 60] [--json results.json]
 
 Each flight takes about 30-45 s of wall time (arming, the climb to 10 m, the flight, landing).
 Figures taken while other work runs on the machine are noisy (the pilot, the vehicle and the
@@ -45,7 +45,8 @@ def classify(summary: dict | None, sim_output: str, error: str) -> str:
     return "safe end" if summary["landed"] and summary["disarmed"] else "other"
 
 
-def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: int, duration_s: float) -> dict:
+def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: int, duration_s: float,
+             max_tilt_deg: float = 60.0) -> dict:  # fmt: skip
     """One flight; its summary (None if the pilot stopped before flying), class and error."""
     port = free_udp_port()
     link = ("--link-loss", str(loss), "--link-delay-ms", str(delay_ms), "--link-jitter-ms", str(jitter_ms),
@@ -53,7 +54,7 @@ def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: 
     t0 = time.monotonic()
     with sim_process(port, *link) as sim:
         p = subprocess.run([sys.executable, "-m", "arsquad.cli", "fly", policy, "--connect", f"udpin://127.0.0.1:{port}",
-                            "--duration", str(duration_s), "--json"],
+                            "--duration", str(duration_s), "--max-tilt", str(max_tilt_deg), "--json"],
                            cwd=ROOT, capture_output=True, text=True, timeout=FLY_TIMEOUT_S)  # fmt: skip
     sim_output = sim.stdout.read()
     lines = [line for line in p.stdout.splitlines() if line.startswith("{")]
@@ -74,15 +75,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jitter-ms", type=float, default=10.0, help="half-width of the uniform jitter")
     ap.add_argument("--seed", type=int, default=0, help="link seed of the first flight (then +1 per flight)")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds under the policy per flight")
+    ap.add_argument("--max-tilt", type=float, default=60.0, help="the pilot's tilt trip (deg), as `arsquad fly --max-tilt`")
     ap.add_argument("--json", metavar="FILE", help="write every flight's record")
     args = ap.parse_args(argv)
     print(f"link: loss {args.loss:g} each way, delay {args.delay_ms:g} +- {args.jitter_ms:g} ms (uniform), "
-          f"real time, {args.duration:g} s flights, seeds {args.seed}..{args.seed + args.flights - 1}")  # fmt: skip
+          f"real time, {args.duration:g} s flights, tilt trip {args.max_tilt:g} deg, "
+          f"seeds {args.seed}..{args.seed + args.flights - 1}")  # fmt: skip
     print(f"{'policy':<20} {'seed':>4} {'RMS m':>7} {'steps':>5} {'class':<9} end")
     records = []
     for policy in args.policies:
         for i in range(args.flights):
-            r = fly_once(policy, args.loss, args.delay_ms, args.jitter_ms, args.seed + i, args.duration)
+            r = fly_once(policy, args.loss, args.delay_ms, args.jitter_ms, args.seed + i, args.duration, args.max_tilt)
             records.append(r)
             s = r["summary"] or {}
             rms = s.get("rms_position_error_m", float("nan"))

@@ -19,7 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm  # EKF_STATUS_REPORT is ArduPilot's own
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.pilot.link import AutopilotLink, PilotError
+from bridge.pilot.link import AutopilotLink, ModeRefused, PilotError
 
 AT_START_M = 0.3  # the takeoff is done within this of the start height, below this speed (m/s)
 GUID_OPTIONS_THRUST = 1 << 3  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, 0..1
@@ -96,7 +96,7 @@ class ArduCopterSequence:
         result = link.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(mode),
                               keep_alive=keep_alive)  # fmt: skip
         if result != mavlink.MAV_RESULT_ACCEPTED:
-            raise PilotError(f"ArduCopter refused mode {mode.label} (result {result})")
+            raise ModeRefused(f"ArduCopter refused mode {mode.label} (result {result})", result)
         link.wait_mode_shown(mode, keep_alive)
 
     def wait_ready(self, timeout_s: float) -> None:
@@ -174,9 +174,11 @@ class ArduCopterSequence:
         link = self.link
         try:
             self.set_mode(CopterMode.LAND if (tripped and on_trip == "land") or land_after else CopterMode.LOITER)
-        except PilotError as exc:
+        except ModeRefused as exc:
             link.event(f"hand-back failed: {exc}", "ERROR")
             return False, not link.armed
+        except PilotError as exc:  # ACKed but not yet shown (heartbeats lost), or no ACK: go on
+            link.event(f"hand-back: {exc}; going on", "WARN")
         finally:
             self.restore()
         if not land_after:

@@ -33,6 +33,14 @@ class PilotError(RuntimeError):
     """The flight cannot start or go on; the message is one line."""
 
 
+class ModeRefused(PilotError):
+    """The autopilot answered a mode switch with a refusal (`result`, MAV_RESULT)."""
+
+    def __init__(self, text: str, result: int) -> None:
+        super().__init__(text)
+        self.result = result
+
+
 def command_name(command: int) -> str:
     """MAV_CMD's name of a command id (MAV_CMD_DO_SET_MODE -> "DO_SET_MODE")."""
     entry = mavlink.enums["MAV_CMD"].get(command)

@@ -16,19 +16,12 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.modes import Mode, decode_custom_mode
-from bridge.pilot.link import AutopilotLink, PilotError
+from bridge.pilot.link import AutopilotLink, ModeRefused, PilotError
 
 AT_START_M = 0.3  # the takeoff is done within this of the start height, below this speed (m/s)
 OFFBOARD_TRIES = 3  # OFFBOARD refused for want of a stream (a stall, a lossy link): stream and ask again
 RESTREAM_S = 0.5
 
-
-class ModeRefused(PilotError):
-    """The autopilot answered a mode switch with a refusal (`result`, MAV_RESULT)."""
-
-    def __init__(self, text: str, result: int) -> None:
-        super().__init__(text)
-        self.result = result
 
 
 class Px4Sequence:
@@ -125,9 +118,11 @@ class Px4Sequence:
         link = self.link
         try:
             self.set_mode(Mode.AUTO_LAND if tripped and on_trip == "land" else Mode.AUTO_LOITER)
-        except PilotError as exc:
+        except ModeRefused as exc:
             link.event(f"hand-back failed: {exc}", "ERROR")
             return False, not link.armed
+        except PilotError as exc:  # ACKed but not yet shown (heartbeats lost): the landing goes on
+            link.event(f"hand-back: {exc}; going on", "WARN")
         if not land_after:
             return False, not link.armed
         if self.mode is not Mode.AUTO_LAND:

@@ -276,3 +276,41 @@ def test_a_trip_hands_back_with_the_sooner_safety_retry():
     assert p.hand_back("duration") == (True, True)
     assert seen == [(True, config.safety_retry), (False, config.retry)] and p.link.retry == config.retry
     assert config.safety_retry.first_wait_s < config.retry.first_wait_s and config.safety_retry.total_s == config.retry.total_s
+
+
+def test_hand_back_goes_on_to_land_when_the_hold_was_acked_but_not_yet_shown():
+    """At 30 % loss the heartbeats that would show the hold can all be lost: the ACK is the
+    autopilot's word, so the landing goes on (a refusal still ends the hand-back)."""
+    from bridge.modes import Mode
+    from bridge.pilot.link import ModeRefused
+    from bridge.pilot.px4 import Px4Sequence
+
+    class Link:
+        def __init__(self, hold_result):
+            self.hold_result, self.sent, self.events = hold_result, [], []
+            self.mode, self.armed, self.landed_state, self.decode_mode = Mode.OFFBOARD, True, 0, None
+
+        def command(self, command, *params, keep_alive=None, retry=None):
+            self.sent.append(command)
+            if command == mavlink.MAV_CMD_NAV_LAND:
+                self.landed_state, self.armed = mavlink.MAV_LANDED_STATE_ON_GROUND, False
+            return self.hold_result if command == mavlink.MAV_CMD_DO_SET_MODE else ACCEPTED
+
+        def wait_mode_shown(self, mode, keep_alive=None, timeout_s=3.0):
+            raise PilotError("timed out after 3 s waiting for the heartbeat to show AUTO.LOITER")
+
+        def wait_for(self, predicate, timeout_s, what):
+            if not predicate():
+                raise PilotError(f"timed out after {timeout_s:g} s waiting for {what}")
+            return True
+
+        def event(self, text, level="INFO"):
+            self.events.append((text, level))
+
+    link = Link(ACCEPTED)
+    assert Px4Sequence(link).hand_back(True, "hold", True, 60.0) == (True, True)
+    assert link.sent == [mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_LAND]
+    assert any("going on" in text and level == "WARN" for text, level in link.events)
+    link = Link(mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+    assert Px4Sequence(link).hand_back(True, "hold", True, 60.0) == (False, False)
+    assert link.sent == [mavlink.MAV_CMD_DO_SET_MODE] and issubclass(ModeRefused, PilotError)
