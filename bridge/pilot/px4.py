@@ -21,6 +21,7 @@ from bridge.pilot.link import AutopilotLink, ModeRefused, PilotError
 AT_START_M = 0.3  # the takeoff is done within this of the start height, below this speed (m/s)
 OFFBOARD_TRIES = 3  # OFFBOARD refused for want of a stream (a stall, a lossy link): stream and ask again
 RESTREAM_S = 0.5
+DISARM_WAIT_S = 5.0  # after touchdown: PX4 disarms COM_DISARM_LAND (2 s) after landing
 
 
 
@@ -132,13 +133,13 @@ class Px4Sequence:
         except PilotError as exc:
             link.event(str(exc), "ERROR")
             return False, not link.armed
-        if link.armed:
+        if link.armed:  # shown by the 1 Hz heartbeat: DISARM_WAIT_S leaves room for a few lost ones
             try:
-                link.wait_for(lambda: not link.armed, 3.0, "auto-disarm")
+                link.wait_for(lambda: not link.armed, DISARM_WAIT_S, "auto-disarm")
             except PilotError:
                 try:
                     link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-                    link.wait_for(lambda: not link.armed, 3.0, "disarm")
+                    link.wait_for(lambda: not link.armed, DISARM_WAIT_S, "disarm")
                 except PilotError as exc:  # landed all the same: say so, and that it is still armed
                     link.event(f"after touchdown: {exc}", "ERROR")
         return True, not link.armed
