@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import enum
 
-import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm  # EKF_STATUS_REPORT is ArduPilot's own
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.pilot.link import AutopilotLink, ModeRefused, PilotError
+from bridge.pilot.takeoff import wait_at_start
 
-AT_START_M = 0.3  # the takeoff is done within this of the start height, below this speed (m/s)
 GUID_OPTIONS_THRUST = 1 << 3  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, 0..1
 READINESS_STREAMS_US = {  # what the pre-arm wait reads, at 2 Hz
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 500_000,
@@ -113,7 +112,7 @@ class ArduCopterSequence:
         except PilotError:
             raise PilotError(f"ArduCopter not ready to arm after {timeout_s:g} s: {why[0]}") from None
 
-    def arm_and_take_off(self, start_up_m: float, state, timeout_s: float) -> None:
+    def arm_and_take_off(self, start_up_m: float, timeout_s: float) -> None:
         """GUIDED, arm, NAV_TAKEOFF to start_up_m (m above home) and a steady
         hold there; state() gives the latest state row from telemetry."""
         link = self.link
@@ -126,12 +125,7 @@ class ArduCopterSequence:
         if result != mavlink.MAV_RESULT_ACCEPTED:
             raise PilotError(f"ArduCopter refused the takeoff (result {result})")
 
-        def at_start():
-            s = state()
-            return (abs(s[0, 2] - start_up_m) < AT_START_M and np.linalg.norm(s[0, 3:6]) < AT_START_M
-                    and self.mode is CopterMode.GUIDED)  # fmt: skip
-
-        link.wait_for(at_start, timeout_s, f"the climb to {start_up_m:g} m and a steady hold")
+        wait_at_start(link, start_up_m, CopterMode.GUIDED, timeout_s)
 
     def start_offboard(self, keep_alive, lockstep: bool) -> None:
         """Thrust as thrust (GUID_OPTIONS bit 3; the old value kept to restore), still GUIDED:

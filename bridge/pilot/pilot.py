@@ -278,7 +278,7 @@ class Pilot:
 
     def arm_and_take_off(self) -> None:
         start_up_m = self.task.start_position_enu_m[2]
-        self.sequence.arm_and_take_off(start_up_m, self.state, self.config.takeoff_timeout_s)
+        self.sequence.arm_and_take_off(start_up_m, self.config.takeoff_timeout_s)
         self.link.event(f"holding at {start_up_m:g} m, the task's start")
 
     # -- the policy's flight ----------------------------------------------------------------------

@@ -12,13 +12,12 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.modes import Mode, decode_custom_mode
 from bridge.pilot.link import AutopilotLink, ModeRefused, PilotError
+from bridge.pilot.takeoff import wait_at_start
 
-AT_START_M = 0.3  # the takeoff is done within this of the start height, below this speed (m/s)
 OFFBOARD_TRIES = 3  # OFFBOARD refused for want of a stream (a stall, a lossy link): stream and ask again
 RESTREAM_S = 0.5
 DISARM_WAIT_S = 5.0  # after touchdown: PX4 disarms COM_DISARM_LAND (2 s) after landing
@@ -63,9 +62,9 @@ class Px4Sequence:
 
         link.wait_for(armable, timeout_s, "PX4's pre-arm checks (SYS_STATUS PREARM_CHECK)")
 
-    def arm_and_take_off(self, start_up_m: float, state, timeout_s: float) -> None:
-        """Arm, take off to start_up_m (ENU up, m) and wait for the steady hold there;
-        state() gives the latest state row from telemetry."""
+    def arm_and_take_off(self, start_up_m: float, timeout_s: float) -> None:
+        """Arm, take off to start_up_m (ENU up, m) and wait for the steady hold there
+        (pilot.takeoff)."""
         link = self.link
         echoed = link.set_param("MIS_TAKEOFF_ALT", start_up_m)  # confirmed by its echo, or PilotError
         if abs(echoed - start_up_m) > 0.01:
@@ -77,11 +76,7 @@ class Px4Sequence:
         if result != mavlink.MAV_RESULT_ACCEPTED:
             raise PilotError(f"autopilot refused the takeoff (result {result})")
 
-        def at_start():
-            s = state()
-            return abs(s[0, 2] - start_up_m) < AT_START_M and np.linalg.norm(s[0, 3:6]) < AT_START_M and self.mode is Mode.AUTO_LOITER
-
-        link.wait_for(at_start, timeout_s, f"the climb to {start_up_m:g} m and a steady hold")
+        wait_at_start(link, start_up_m, Mode.AUTO_LOITER, timeout_s)
 
     def start_offboard(self, keep_alive, lockstep: bool) -> None:
         """Into OFFBOARD; in lockstep a setpoint advances time, so none is streamed meanwhile. In
