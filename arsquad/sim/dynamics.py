@@ -387,6 +387,26 @@ def step(
     return out
 
 
+class InPlaceStepper:
+    """`step` for one small batch stepped thousands of times a second (the SITL servers: one
+    vehicle, a physics step per lockstep frame): the same kernel, advancing `state` in place with
+    the commands written into `command`, without step's checks, conversions and copies (about
+    15 us of Python per call there). state (N, S.SIZE) and the (N, 4) command it makes are float64
+    and C-contiguous."""
+
+    def __init__(self, state: np.ndarray, params: VehicleParams, control: str | int) -> None:
+        if state.dtype != np.float64 or state.ndim != 2 or state.shape[1] != S.SIZE or not state.flags.c_contiguous:
+            raise ValueError(f"state must be a C-contiguous float64 (N, {S.SIZE}) array")
+        self.state = state
+        self.command = np.zeros((state.shape[0], 4))
+        self._level = control_level_id(control)
+        self._params = params.kernel_array
+
+    def advance(self, dt_s: float, n_steps: int = 1) -> None:
+        """n_steps physics steps of dt_s with `command` held (equal to step's result bit for bit)."""
+        _simulate(self.state, self.command, self._level, self._params, dt_s, n_steps)
+
+
 def make_state(
     n: int = 1,
     position_enu_m=(0.0, 0.0, 0.0),

@@ -157,11 +157,12 @@ def motor_map(params: VehicleParams, pwm_min_us: int = 1000, pwm_max_us: int = 2
     raise ValueError(f"vehicle {params.name!r} rotors ({layout}) match no ArduCopter quad frame ({known})")
 
 
-def pwm_to_motor_command(pwm_us, mapping: MotorMap) -> np.ndarray:
+def pwm_to_motor_command(pwm_us, mapping: MotorMap, out: np.ndarray | None = None) -> np.ndarray:
     """(4,) motor commands in the vehicle's rotor order (fraction of max rotor speed, 0..1) from
-    ArduCopter's PWM channels 1..4 (an ESC: rotor speed linear in PWM between MOT_PWM_MIN/MAX)."""
+    ArduCopter's PWM channels 1..4 (an ESC: rotor speed linear in PWM between MOT_PWM_MIN/MAX),
+    written into `out` when given."""
     low, span = mapping.pwm_min_us, mapping.pwm_max_us - mapping.pwm_min_us
-    command = np.empty(4)
+    command = np.empty(4) if out is None else out
     for motor, rotor in enumerate(mapping.rotor_of_motor):  # 4 Python floats: cheaper than numpy
         command[rotor] = min(max((pwm_us[motor] - low) / span, 0.0), 1.0)
     return command
@@ -277,6 +278,15 @@ class JsonPhysics:
         self.last_frame_count: int | None = None
         self._last_reply = b""
 
+    @property
+    def state(self) -> np.ndarray:
+        """The vehicle's state row (1, S.SIZE), advanced in place by each new frame."""
+        return self._stepper.state
+
+    @state.setter
+    def state(self, state: np.ndarray) -> None:
+        self._stepper = dynamics.InPlaceStepper(np.array(state, dtype=np.float64, order="C"), self.params, "motors")
+
     def answer(self, packet: ServoPacket) -> bytes:
         """The reply to one servo packet (lockstep: one physics step per new frame_count)."""
         if self.last_frame_count is not None:
@@ -286,9 +296,9 @@ class JsonPhysics:
                 self.restarts += 1
                 self.reset()
         dt_s = 1.0 / packet.frame_rate_hz
-        command = pwm_to_motor_command(packet.pwm_us, self.mapping)[None, :]
+        pwm_to_motor_command(packet.pwm_us, self.mapping, self._stepper.command[0])
         v0 = self.state[0, S.VEL].tolist()
-        self.state = dynamics.step(self.state, command, self.params, "motors", dt_s, 1)
+        self._stepper.advance(dt_s)  # dynamics.step's kernel, in place
         v1 = self.state[0, S.VEL].tolist()
         self.accel_enu_m_s2 = ((v1[0] - v0[0]) / dt_s, (v1[1] - v0[1]) / dt_s, (v1[2] - v0[2]) / dt_s)  # m/s^2, floats
         self.time_s += dt_s

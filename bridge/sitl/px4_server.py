@@ -79,11 +79,14 @@ class Px4Sim:
         self.rng = np.random.default_rng(self.config.seed)
         self.draws = NormalStream(self.rng)  # every sensor draw, in order
         q_ned_frd = frames.quat_from_euler(0.0, 0.0, math.radians(self.config.heading_deg))
-        self.state = dynamics.make_state(1, quaternion_wxyz=frames.quat_ned_frd_to_enu_flu(q_ned_frd))
+        self._stepper = dynamics.InPlaceStepper(
+            dynamics.make_state(1, quaternion_wxyz=frames.quat_ned_frd_to_enu_flu(q_ned_frd)), params, "motors"
+        )  # fmt: skip
+        self.state = self._stepper.state  # advanced in place by each step
         self.accel_enu_m_s2 = (0.0, 0.0, 0.0)  # over the last step, ENU m/s^2
         self.t_us = STEP_US  # PX4's clock starts at the first HIL_SENSOR's time
         self.steps = 0
-        self.motor_commands = np.zeros(4)  # vehicle rotor order
+        self.motor_commands = self._stepper.command[0]  # vehicle rotor order, held over a step
         self.armed = False
         self.controls_time_us = -1  # time_usec of the latest HIL_ACTUATOR_CONTROLS
         self.controls_received = 0
@@ -153,7 +156,7 @@ class Px4Sim:
         """PX4's HIL_ACTUATOR_CONTROLS (time_usec, controls[16], armed): the motors from now on."""
         self.controls_time_us = time_us
         self.armed = armed
-        self.motor_commands = self.motor_map.motor_commands(controls)
+        self.motor_commands[:] = self.motor_map.motor_commands(controls)
         self.controls_received += 1
 
     def answered(self) -> bool:
@@ -164,7 +167,7 @@ class Px4Sim:
         """Integrate one step with the latest motor commands held."""
         v0 = self.state[0, S.VEL].tolist()
         dt = STEP_US * 1e-6
-        self.state = dynamics.step(self.state, self.motor_commands[None, :], self.params, "motors", dt, 1)
+        self._stepper.advance(dt)  # dynamics.step's kernel, in place
         v1 = self.state[0, S.VEL].tolist()
         self.accel_enu_m_s2 = ((v1[0] - v0[0]) / dt, (v1[1] - v0[1]) / dt, (v1[2] - v0[2]) / dt)  # m/s^2, floats
         self.t_us += STEP_US

@@ -569,3 +569,23 @@ def test_commands_are_clipped_to_the_actuator_range(vehicle):
     # full ctbr collective with zero rates is full speed on every rotor, as in motors mode
     full = step(s, np.array([[1.0, 0.0, 0.0, 0.0]]), p, "ctbr", n_steps=5)
     np.testing.assert_allclose(full, step(s, np.ones((1, 4)), p, "motors", n_steps=5), rtol=1e-12, atol=1e-12)
+
+
+def test_in_place_stepper_equals_step_bit_for_bit_and_checks_its_state():
+    """dynamics.InPlaceStepper (the SITL servers' per-frame call) is step's kernel: the same
+    states, step after step, with commands changing between steps, at both control levels."""
+    rng = np.random.default_rng(11)
+    for name, control in (("x500", "motors"), ("crazyflie", "ctbr")):
+        params = load_vehicle(name)
+        ref = dynamics.make_state(3, position_enu_m=(0.0, 0.0, 5.0), body_rates_flu_rad_s=(0.3, -0.2, 0.1))
+        stepper = dynamics.InPlaceStepper(ref.copy(), params, control)
+        for _ in range(50):
+            command = rng.uniform(0.0, 1.0, (3, 4)) if control == "motors" else rng.uniform(-0.3, 0.3, (3, 4)) + [0.5, 0, 0, 0]
+            ref = dynamics.step(ref, command, params, control, 1.0 / 1200.0, 1)
+            stepper.command[:] = command
+            stepper.advance(1.0 / 1200.0)
+            np.testing.assert_array_equal(stepper.state, ref)
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        dynamics.InPlaceStepper(np.zeros((1, S.SIZE), dtype=np.float32), load_vehicle("x500"), "motors")
+    with pytest.raises(ValueError, match="unknown control level"):
+        dynamics.InPlaceStepper(dynamics.make_state(1), load_vehicle("x500"), "thrust")
