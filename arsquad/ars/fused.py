@@ -47,47 +47,58 @@ BLOCKS_PER_THREAD = 1
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
-def _rollout_block(state, past, delay, mem, policy_of, trace_slot, record, returns, steps, flags, rms, final_err,
-                   weights, offset, mean, inv_std, level, p, dt, k, ta, tr_state, tr_action, tr_reward):  # fmt: skip
+def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, policy_of, trace_slot, record, returns,
+                   steps, flags, rms, final_err, weights, offset, mean, inv_std, level, dt, k, ta, tr_state, tr_action,
+                   tr_reward):  # fmt: skip
     """Run every row's episode to its end, in place. Row arrays first (split across threads),
-    then what all rows share. An episode with trace_slot[e] = j >= 0 writes its states (from the
+    then what all rows share. Each episode flies its own vehicle parameters params[e] (with the
+    wind of its world[e]); its policy acts on what it senses (sensed[e] first, then through
+    tasks.kernels.sense_row). An episode with trace_slot[e] = j >= 0 writes its states (from the
     start), actions and rewards into tr_*[j]. Returns -1, or the first row whose action was not
     finite."""
     w = dynamics.new_work()
     queue = kernels.new_queue(past)
+    pe = kernels.new_params_row(params)
     obs = np.empty((1, _OBS))
+    seen = np.empty((1, _OBS))
     z = np.empty(_OBS)
     a = np.empty((1, 4))
     fl = np.zeros(_F_SIZE)
-    decay_up, decay_down = dynamics.lag_decays(p, dt)
     max_steps = int(ta[_T_MAX_STEPS])
     keep_obs = record.shape[1] > 0
     n_obs = weights.shape[2]
     for e in range(state.shape[0]):
         pol = policy_of[e]
         slot = trace_slot[e]
+        for c in range(pe.size):
+            pe[c] = params[e, c]
+        decay_up, decay_down = dynamics.lag_decays(pe, dt)
         if slot >= 0:
             for c in range(state.shape[1]):
                 tr_state[slot, 0, c] = state[e, c]
         kernels.observe_row(ta, state, e, obs, 0)
+        for j in range(n_obs):
+            seen[0, j] = sensed[e, j]
         total = 0.0
         for t in range(max_steps):
             if keep_obs:
                 for j in range(n_obs):
-                    record[e, t, j] = obs[0, j]
+                    record[e, t, j] = seen[0, j]
             # the policy, in policy.linear_actions' order of operations
             for j in range(n_obs):
-                z[j] = (obs[0, j] - mean[j]) * inv_std[j]
+                z[j] = (seen[0, j] - mean[j]) * inv_std[j]
             for i in range(4):
                 acc = weights[pol, i, 0] * z[0]
                 for j in range(1, n_obs):
                     acc = acc + weights[pol, i, j] * z[j]
                 v = offset[i] + acc
                 a[0, i] = min(max(v, -1.0), 1.0) if math.isfinite(v) else v
-            if not command_from_action_row(a, 0, level, p, queue, 0):
+            if not command_from_action_row(a, 0, level, pe, queue, 0):
                 return e
-            kernels.fly_row(state, e, queue, past, delay[e], level, p, dt, k, decay_up, decay_down, w)
+            kernels.wind_row(ta, world, e, rng, pe)
+            kernels.fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
             reward = kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
+            kernels.sense_row(ta, obs, 0, hist, world, e, rng, seen, 0)
             total += reward
             if slot >= 0:
                 for c in range(state.shape[1]):
@@ -160,17 +171,14 @@ def rollout_linear(
     policy_of = np.ascontiguousarray(policy_of, dtype=np.int64)
     if w.shape[1:] != (4, _OBS) or policy_of.shape != (n,) or (n and not 0 <= policy_of.min() <= policy_of.max() < len(w)):
         raise ValueError(f"weights must be (4, {_OBS}) or (P, 4, {_OBS}) with policy_of (N,) in [0, P)")
-    state = episodes.state.copy()
-    past = episodes.past_commands.copy()
-    mem = episodes.memory.packed.copy()
+    state, mem, _, past, params, world, rng, hist, sensed = (x.copy() for x in episodes._arrays())
     seen = np.empty((n, spec.task.max_steps if keep_observations else 0, _OBS))
     returns, steps = np.empty(n), np.empty(n, dtype=np.int64)
     flags, rms, final_err = np.empty((n, _F_SIZE)), np.empty(n), np.empty(n)
     f64 = np.float64
     shared = (
         w, np.ascontiguousarray(offset, dtype=f64), np.ascontiguousarray(mean, dtype=f64),
-        np.ascontiguousarray(inv_std, dtype=f64), spec.control_id, spec.params.kernel_array,
-        spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array,
+        np.ascontiguousarray(inv_std, dtype=f64), spec.control_id, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array,
     )  # fmt: skip
     record_idx = [int(i) for i in record]
     trace_slot = np.full(n, -1, dtype=np.int64)
@@ -180,7 +188,7 @@ def rollout_linear(
     tr_action = np.full((len(record_idx), horizon + 1, 4), np.nan)  # row t + 1: the action after row t
     tr_reward = np.full((len(record_idx), horizon + 1), np.nan)
     shared += (tr_state, tr_action[:, 1:], tr_reward[:, 1:])
-    rows = (state, past, episodes.delay_steps, mem, policy_of, trace_slot, seen, returns, steps, flags, rms, final_err)
+    rows = (state, past, episodes.delay_steps, mem, params, world, rng, hist, sensed, policy_of, trace_slot, seen, returns, steps, flags, rms, final_err)
     with np.errstate(invalid="ignore", divide="ignore"):
         bad = dynamics.run_in_blocks(_rollout_block, n, PARALLEL_MIN_EPISODES, rows, shared, BLOCKS_PER_THREAD)
     if any(b >= 0 for b in bad):

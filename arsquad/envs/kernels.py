@@ -99,15 +99,18 @@ def check_step(action, autoreset, ahead_pos, n_ahead):
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
-def step_block(state, past, delay, mem, autoreset, ahead_pos, ahead_state, ahead_mem, ahead_delay, ahead_obs, action,
+def step_block(state, past, delay, mem, params, world, rng, hist, autoreset, ahead_pos, ahead_state, ahead_mem,
+               ahead_delay, ahead_params, ahead_world, ahead_rng, ahead_hist, ahead_obs, action,
                obs32, reward, terminated, truncated, info, flags,
-               checked, level, p, dt, k, ta, hover_cmd, low, high, control_dt):  # fmt: skip
+               checked, level, dt, k, ta, hover_cmd, low, high, control_dt):  # fmt: skip
     """One vector env step of these rows, in place; row arrays first (split across threads), then
     what all rows share. Returns the number of envs that stepped (not autoreset) plus ENDED times
     the number of those that ended (a sum over blocks stays decodable), or BAD_ACTION / NEED_STARTS
     before anything changed (unless `checked`: check_step ran on the whole batch).
-    ahead_*[e, j]: env e's prepared starts (state, task memory, action delay, first observation),
-    ahead_pos[e] the next one to use; past commands of a fresh start are hover_cmd."""
+    ahead_*[e, j]: env e's prepared starts (state, task memory, action delay, world: vehicle
+    parameters, world row, generator, observation history; the first observation its policy
+    sees), ahead_pos[e] the next one to use; past commands of a fresh start are hover_cmd. The
+    observation returned is what the policy sees (tasks.kernels.sense_row)."""
     n = state.shape[0]
     if not checked:
         code = check_step(action, autoreset, ahead_pos, ahead_state.shape[1])
@@ -116,8 +119,9 @@ def step_block(state, past, delay, mem, autoreset, ahead_pos, ahead_state, ahead
     w = dynamics.new_work()
     queue = kernels.new_queue(past)
     obs = np.empty((1, _OBS))
+    seen = np.empty((1, _OBS))
+    pe = kernels.new_params_row(params)
     fl = np.zeros(_F_SIZE)
-    decay_up, decay_down = dynamics.lag_decays(p, dt)
     counts = 0
     for e in range(n):
         if autoreset[e]:
@@ -130,11 +134,19 @@ def step_block(state, past, delay, mem, autoreset, ahead_pos, ahead_state, ahead
             for c in range(mem.shape[1]):
                 mem[e, c] = ahead_mem[e, j, c]
             delay[e] = ahead_delay[e, j]
+            for c in range(params.shape[1]):
+                params[e, c] = ahead_params[e, j, c]
+            for c in range(world.shape[1]):
+                world[e, c] = ahead_world[e, j, c]
+            rng[e] = ahead_rng[e, j]
+            for q in range(hist.shape[1]):
+                for c in range(_OBS):
+                    hist[e, q, c] = ahead_hist[e, j, q, c]
             for q in range(past.shape[1]):
                 for c in range(4):
                     past[e, q, c] = hover_cmd[c]
             for c in range(_OBS):
-                obs[0, c] = ahead_obs[e, j, c]
+                seen[0, c] = ahead_obs[e, j, c]
             reward[e] = 0.0
             terminated[e] = False
             truncated[e] = False
@@ -142,9 +154,14 @@ def step_block(state, past, delay, mem, autoreset, ahead_pos, ahead_state, ahead
                 flags[e, c] = False
             autoreset[e] = False
         else:
-            command_from_action_row(action, e, level, p, queue, 0)
-            kernels.fly_row(state, e, queue, past, delay[e], level, p, dt, k, decay_up, decay_down, w)
+            for c in range(pe.size):
+                pe[c] = params[e, c]
+            command_from_action_row(action, e, level, pe, queue, 0)
+            decay_up, decay_down = dynamics.lag_decays(pe, dt)
+            kernels.wind_row(ta, world, e, rng, pe)
+            kernels.fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
             reward[e] = kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
+            kernels.sense_row(ta, obs, 0, hist, world, e, rng, seen, 0)
             crashed, out = fl[_F_CRASHED] > 0.5, fl[_F_OUT] > 0.5
             ended = crashed or out or fl[_F_TRUNCATED] > 0.5
             terminated[e] = crashed or out
@@ -156,7 +173,7 @@ def step_block(state, past, delay, mem, autoreset, ahead_pos, ahead_state, ahead
             flags[e, _B_ENDED] = ended
             autoreset[e] = ended
             counts += 1 + (ENDED if ended else 0)
-        clip_row_to_float32(obs, 0, low, high, obs32, e)
+        clip_row_to_float32(seen, 0, low, high, obs32, e)
         info_row(state, e, mem, control_dt, info)
     return counts
 

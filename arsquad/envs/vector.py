@@ -60,10 +60,15 @@ class QuadVectorEnv(VectorEnv):
         self._ahead_mem = np.empty((n, RESETS_AHEAD, M.SIZE))
         self._ahead_delay = np.empty((n, RESETS_AHEAD), dtype=np.int64)
         self._ahead_obs = np.empty((n, RESETS_AHEAD, core.O.SIZE))
+        # and its world: vehicle parameters, world row, generator, observation history
+        self._ahead_params = np.empty((n, RESETS_AHEAD, spec.params.kernel_array.size))
+        self._ahead_world = np.empty((n, RESETS_AHEAD, core.W.SIZE))
+        self._ahead_rng = np.empty((n, RESETS_AHEAD), dtype=np.uint64)
+        self._ahead_hist = np.empty((n, RESETS_AHEAD, spec.task.max_observation_delay_steps + 1, core.O.SIZE))
         self._ahead_pos = np.full(n, RESETS_AHEAD, dtype=np.int64)
         self._hover_cmd = np.ascontiguousarray(spec.hover_command[0])
         low, high = self.single_observation_space.low, self.single_observation_space.high
-        self._shared = (spec.control_id, spec.params.kernel_array, spec.params.physics_dt_s,
+        self._shared = (spec.control_id, spec.params.physics_dt_s,
                         spec.physics_steps_per_control, spec.task.kernel_array, self._hover_cmd,
                         np.ascontiguousarray(low), np.ascontiguousarray(high), spec.task.control_dt_s)  # fmt: skip
 
@@ -80,6 +85,8 @@ class QuadVectorEnv(VectorEnv):
             fresh, fresh_obs = episode.start_from_noise(self.spec_, noise)
             self._ahead_state[i], self._ahead_mem[i] = fresh.state, fresh.memory.packed
             self._ahead_delay[i], self._ahead_obs[i] = fresh.delay_steps, fresh_obs
+            w = fresh.world
+            self._ahead_params[i], self._ahead_world[i], self._ahead_rng[i], self._ahead_hist[i] = w.params, w.world, w.rng, w.history
             self._ahead_pos[i] = 0
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -98,13 +105,18 @@ class QuadVectorEnv(VectorEnv):
         self._prepare_starts(np.flatnonzero(self._ahead_pos >= RESETS_AHEAD))
         rows, pos = np.arange(n), self._ahead_pos
         past = np.broadcast_to(self._hover_cmd, (n, self.spec_.command_queue_size, 4)).copy()
-        self._episodes = episode.Episodes(
-            self._ahead_state[rows, pos], core.Memory(self._ahead_mem[rows, pos]), self._ahead_delay[rows, pos], past
-        )
+        world = core.World(self._ahead_params[rows, pos], self._ahead_world[rows, pos], self._ahead_rng[rows, pos],
+                           self._ahead_hist[rows, pos])  # fmt: skip
         obs = self._ahead_obs[rows, pos]
+        self._episodes = episode.Episodes(
+            self._ahead_state[rows, pos], core.Memory(self._ahead_mem[rows, pos]), self._ahead_delay[rows, pos], past,
+            world, obs.copy(),
+        )  # fmt: skip
         e = self._episodes  # the rows every step updates in place, in step_block's order
-        self._rows = (e.state, e.past_commands, e.delay_steps, e.memory.packed, self._autoreset, self._ahead_pos,
-                      self._ahead_state, self._ahead_mem, self._ahead_delay, self._ahead_obs)  # fmt: skip
+        self._rows = (e.state, e.past_commands, e.delay_steps, e.memory.packed, world.params, world.world, world.rng,
+                      world.history, self._autoreset, self._ahead_pos, self._ahead_state, self._ahead_mem,
+                      self._ahead_delay, self._ahead_params, self._ahead_world, self._ahead_rng, self._ahead_hist,
+                      self._ahead_obs)  # fmt: skip
         self._ahead_pos += 1
         self._autoreset[:] = False
         info = np.empty((n, ek.I.SIZE))

@@ -54,6 +54,9 @@ _P_TAU_DOWN = P.TAU_DOWN
 _P_TAU_UP = P.TAU_UP
 _P_T_MAX_TOTAL = P.T_MAX_TOTAL
 _P_W_MAX = P.W_MAX
+_P_WIND0 = P.WIND0
+_P_THRUST_SCALE = P.THRUST_SCALE
+_P_CTRL_INERTIA0 = P.CTRL_INERTIA0
 _S_CRASHED = S.CRASHED
 _S_SIZE = S.SIZE
 _S_POS = S.POS
@@ -96,13 +99,15 @@ def _derivative(xs, xr, p, ds, dr):
     r21 = 2 * (qy * qz + qw * qx)
     r22 = 1 - 2 * (qx * qx + qy * qy)
     vx, vy, vz = xs[xr, _S_VEL0], xs[xr, _S_VEL0 + 1], xs[xr, _S_VEL0 + 2]
-    # world velocity in the body frame: R^T v
-    vbx = r00 * vx + r10 * vy + r20 * vz
-    vby = r01 * vx + r11 * vy + r21 * vz
-    vbz = r02 * vx + r12 * vy + r22 * vz
+    # airspeed (velocity relative to the wind, ENU) in the body frame: R^T (v - wind); drag and
+    # the propeller's inflow see the air, not the ground
+    ax, ay, az = vx - p[_P_WIND0], vy - p[_P_WIND0 + 1], vz - p[_P_WIND0 + 2]
+    vbx = r00 * ax + r10 * ay + r20 * az
+    vby = r01 * ax + r11 * ay + r21 * az
+    vbz = r02 * ax + r12 * ay + r22 * az
     wx, wy, wz = xs[xr, _S_RATES0], xs[xr, _S_RATES0 + 1], xs[xr, _S_RATES0 + 2]
 
-    k_thrust = p[_P_K_THRUST]
+    k_thrust = p[_P_K_THRUST] * p[_P_THRUST_SCALE]  # the true rotors (the mixer assumes K_THRUST)
     advance = p[_P_ADVANCE_RATIO_MODEL] > 0.5
     c0, c1, c2 = p[_P_CT_POLY0], p[_P_CT_POLY0 + 1], p[_P_CT_POLY0 + 2]
     prop_d = p[_P_PROP_D]
@@ -184,9 +189,9 @@ def _rate_controller(st, e, cmds, c, p, dt, w):
     for i in range(4):
         rp = 0.0
         for a in range(2):
-            rp += p[_P_MIXER0 + 4 * i + 1 + a] * p[_P_INERTIA0 + a] * w[_W_ALPHA, a]
+            rp += p[_P_MIXER0 + 4 * i + 1 + a] * p[_P_CTRL_INERTIA0 + a] * w[_W_ALPHA, a]
         w[_W_TORQUE, i] = rp
-        w[_W_YAW, i] = p[_P_MIXER0 + 4 * i + 3] * p[_P_INERTIA0 + 2] * w[_W_ALPHA, 2]
+        w[_W_YAW, i] = p[_P_MIXER0 + 4 * i + 3] * p[_P_CTRL_INERTIA0 + 2] * w[_W_ALPHA, 2]
     lo = min(min(w[_W_TORQUE, 0], w[_W_TORQUE, 1]), min(w[_W_TORQUE, 2], w[_W_TORQUE, 3]))
     hi = max(max(w[_W_TORQUE, 0], w[_W_TORQUE, 1]), max(w[_W_TORQUE, 2], w[_W_TORQUE, 3]))
     if hi - lo > t_max:
@@ -318,6 +323,18 @@ def _simulate(state, command, level, p, dt, n_steps):
         advance_row(state, e, command, e, level, p, dt, n_steps, decay_up, decay_down, w)
 
 
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def _simulate_rows(state, command, param_rows, level, dt, n_steps):
+    """_simulate with each row's own parameters param_rows[e] (per-episode vehicles and air)."""
+    w = new_work()
+    pe = np.empty(param_rows.shape[1])
+    for e in range(state.shape[0]):
+        for c in range(pe.size):
+            pe[c] = param_rows[e, c]
+        decay_up, decay_down = lag_decays(pe, dt)
+        advance_row(state, e, command, e, level, pe, dt, n_steps, decay_up, decay_down, w)
+
+
 _POOL: ThreadPoolExecutor | None = None
 _CPU_COUNT = os.cpu_count() or 1
 
@@ -370,10 +387,13 @@ def step(
     control: str | int,
     dt_s: float | None = None,
     n_steps: int = 1,
+    param_rows: np.ndarray | None = None,
 ) -> np.ndarray:
     """Advance a batch of states (N, S.SIZE) by n_steps physics steps of dt_s (default: the
-    vehicle's physics rate), each command row (N, 4) held for all of them. Returns a new array;
-    the inputs are not modified."""
+    vehicle's physics rate), each command row (N, 4) held for all of them. param_rows (N, P.SIZE),
+    if given, gives each row its own parameters (params.kernel_array with, e.g., another mass or
+    a wind in P.WIND); else every row flies params. Returns a new array; the inputs are not
+    modified."""
     state = np.asarray(state, dtype=np.float64)
     command = np.ascontiguousarray(command, dtype=np.float64)
     if state.ndim != 2 or state.shape[1] != S.SIZE:
@@ -382,6 +402,13 @@ def step(
         raise ValueError(f"command must have shape ({state.shape[0]}, 4), got {command.shape}")
     dt = params.physics_dt_s if dt_s is None else float(dt_s)
     out = np.array(state, dtype=np.float64, order="C", copy=True)
+    if param_rows is not None:
+        rows = np.ascontiguousarray(param_rows, dtype=np.float64)
+        if rows.shape != (state.shape[0], P.SIZE):
+            raise ValueError(f"param_rows must have shape ({state.shape[0]}, {P.SIZE}), got {rows.shape}")
+        run_in_blocks(_simulate_rows, out.shape[0], _PARALLEL_MIN_BATCH, (out, command, rows),
+                      (control_level_id(control), dt, int(n_steps)))  # fmt: skip
+        return out
     run_in_blocks(_simulate, out.shape[0], _PARALLEL_MIN_BATCH, (out, command),
                   (control_level_id(control), params.kernel_array, dt, int(n_steps)))  # fmt: skip
     return out

@@ -73,7 +73,13 @@ class P:
     MAX_RATE = slice(42, 45)
     T_MAX_TOTAL = 45
     MIXER = slice(46, 62)  # 4x4 row-major
-    SIZE = 62
+    # what the episode's world does to this vehicle (tasks.config.DomainRandomization); the
+    # defaults leave the nominal vehicle exactly as it was
+    WIND = slice(62, 65)  # air velocity, ENU m/s: body drag acts on airspeed = velocity - wind
+    THRUST_SCALE = 65  # true rotor thrust / the thrust the mixer assumes (1: nominal)
+    CTRL_INERTIA = slice(66, 69)  # the inertia the rate controller's mixer assumes (nominal)
+    SIZE = 69
     # integer starts for the kernel
     INERTIA0, ROTOR_X0, ROTOR_Y0, ROTOR_SPIN0 = 2, 5, 9, 13
     CT_POLY0, DRAG0, RATE_P0, RATE_I0, RATE_D0, MAX_RATE0, MIXER0 = 20, 28, 32, 35, 38, 42, 46
+    WIND0, CTRL_INERTIA0 = 62, 66

@@ -207,6 +207,9 @@ class VehicleParams:
         a[P.MAX_RATE] = rc.max_rate_rad_s
         a[P.T_MAX_TOTAL] = 4 * self.max_rotor_thrust_n
         a[P.MIXER] = self.mixer_matrix.ravel()
+        a[P.WIND] = 0.0  # still air
+        a[P.THRUST_SCALE] = 1.0
+        a[P.CTRL_INERTIA] = self.inertia_kg_m2
         a.setflags(write=False)
         return a
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -29,6 +30,83 @@ class InitRandomization:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             check(getattr(self, f.name) >= 0, f"init_randomization.{f.name}", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class ObservationNoise:
+    """Standard deviations of the zero-mean Gaussian noise on what the policy observes, drawn
+    afresh every control step from the episode's own seeded generator (0: none, the default).
+
+    position_m (m, per ENU axis of the position error), velocity_m_s (m/s, per ENU axis),
+    attitude_rad (rad, per body axis: the observed attitude is the true one turned by a small
+    rotation with these angles; the quaternion stays a unit quaternion with w >= 0),
+    body_rates_rad_s (rad/s, per FLU axis). Each must be >= 0 and finite; sensible ranges for
+    a companion computer's estimate: 0-0.05 m, 0-0.1 m/s, 0-0.02 rad, 0-0.1 rad/s.
+    """
+
+    position_m: float = 0.0
+    velocity_m_s: float = 0.0
+    attitude_rad: float = 0.0
+    body_rates_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            check(math.isfinite(v) and v >= 0, f"observation_noise.{f.name}", f"must be finite and >= 0, got {v}")
+
+    @property
+    def any(self) -> bool:
+        return any(getattr(self, f.name) > 0 for f in dataclasses.fields(self))
+
+
+@dataclass(frozen=True)
+class DomainRandomization:
+    """The vehicle and its air, drawn once per episode (uniformly, from the episode's generator).
+    The defaults (all 0) fly the nominal vehicle in still air, exactly as without this block.
+
+    Relative half-widths r (a factor drawn from U(1 - r, 1 + r), 0 <= r <= 0.5):
+      mass_rel: the vehicle's mass (the policy and the mixer still assume the nominal one);
+      inertia_rel: one factor for all three principal moments (so the triangle inequality
+        holds); the rate controller's mixer keeps assuming the nominal inertia;
+      thrust_rel: the rotors' thrust coefficient (the mixer's thrust -> rotor speed map keeps
+        the nominal one, so a ctbr thrust command yields that much more or less thrust);
+      motor_tau_rel: one factor for the rise and the fall time constants of the motor lag.
+    Wind (ENU m/s; it acts through the body drag and the propeller inflow: airspeed = velocity
+    - wind, in sim.dynamics):
+      wind_speed_m_s: [min, max] of the constant wind's horizontal speed, 0 <= min <= max <= 30,
+        blowing from a uniformly random horizontal direction;
+      gust_std_m_s: stationary standard deviation (m/s, per ENU axis, >= 0) of the gust, an
+        Ornstein-Uhlenbeck velocity added to the constant wind, g <- phi g + std sqrt(1 - phi^2) n
+        each control step, phi = exp(-control period / gust_tau_s), n ~ N(0, 1), started from its
+        stationary distribution;
+      gust_tau_s: the gust's correlation time (s, > 0).
+    """
+
+    mass_rel: float = 0.0
+    inertia_rel: float = 0.0
+    thrust_rel: float = 0.0
+    motor_tau_rel: float = 0.0
+    wind_speed_m_s: tuple[float, float] = (0.0, 0.0)
+    gust_std_m_s: float = 0.0
+    gust_tau_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("mass_rel", "inertia_rel", "thrust_rel", "motor_tau_rel"):
+            v = getattr(self, name)
+            check(math.isfinite(v) and 0 <= v <= 0.5, f"domain_randomization.{name}", f"must lie in [0, 0.5], got {v}")
+        lo, hi = self.wind_speed_m_s
+        key = "domain_randomization.wind_speed_m_s"
+        check(math.isfinite(lo) and math.isfinite(hi), key, "must be finite")
+        check(0 <= lo <= hi <= 30, key, f"needs 0 <= min <= max <= 30 m/s, got [{lo}, {hi}]")
+        v = self.gust_std_m_s
+        check(math.isfinite(v) and 0 <= v <= 10, "domain_randomization.gust_std_m_s", f"must lie in [0, 10] m/s, got {v}")
+        v = self.gust_tau_s
+        check(math.isfinite(v) and v > 0, "domain_randomization.gust_tau_s", f"must be > 0 s, got {v}")
+
+    @property
+    def any(self) -> bool:
+        scalars = (self.mass_rel, self.inertia_rel, self.thrust_rel, self.motor_tau_rel, self.gust_std_m_s)
+        return any(x > 0 for x in scalars) or self.wind_speed_m_s[1] > 0
 
 
 @dataclass(frozen=True)
@@ -83,6 +161,13 @@ class TaskConfig:
     # steps later, the earlier commands (the hover command before the first) holding until then.
     # Delays of a control period or more are modelled (a queue of commands). [0, 0]: none.
     action_delay_s: tuple[float, float] = (0.0, 0.0)
+    # observation latency [min, max] in s: per episode a delay is drawn uniformly from the range
+    # (the episode's generator) and rounded to whole control periods d; the policy then sees, at
+    # control step t, the observation of step t - d (the start's before the first d steps).
+    # [0, 0]: none. Errors: min < 0, min > max, max >= runtime_s.
+    observation_delay_s: tuple[float, float] = (0.0, 0.0)
+    observation_noise: ObservationNoise = field(default_factory=ObservationNoise)
+    domain_randomization: DomainRandomization = field(default_factory=DomainRandomization)
     # success: hover, RMS position error over the second half of the episode at most this
     hover_rms_error_m: float = 0.10
     # success: takeoff, final height error and height error over the final window at most these
@@ -111,6 +196,10 @@ class TaskConfig:
         check(lo_s >= 0, "action_delay_s", f"must be >= 0 s (got min {lo_s})")
         check(lo_s <= hi_s, "action_delay_s", f"min {lo_s} s must be <= max {hi_s} s")
         check(hi_s < self.runtime_s, "action_delay_s", f"max {hi_s} s must be below runtime_s {self.runtime_s} s")
+        lo_s, hi_s = self.observation_delay_s
+        check(lo_s >= 0, "observation_delay_s", f"must be >= 0 s (got min {lo_s})")
+        check(lo_s <= hi_s, "observation_delay_s", f"min {lo_s} s must be <= max {hi_s} s")
+        check(hi_s < self.runtime_s, "observation_delay_s", f"max {hi_s} s must be below runtime_s {self.runtime_s} s")
         check(self.hover_rms_error_m > 0, "hover_rms_error_m", "must be > 0")
         check(self.takeoff_window_s > 0, "takeoff_window_s", "must be > 0")
         if self.name == "takeoff":
@@ -159,6 +248,17 @@ class TaskConfig:
     def randomize_action_delay(self) -> bool:
         """Whether a reset draws a delay (min < max); a fixed delay needs no draw."""
         return self.action_delay_s[0] < self.action_delay_s[1]
+
+    @property
+    def randomizes_world(self) -> bool:
+        """Whether a reset draws observation latency, noise or domain randomisation (the
+        draws come after those of the start and the action delay, which stay as they were)."""
+        return self.observation_delay_s[1] > 0 or self.observation_noise.any or self.domain_randomization.any
+
+    @functools.cached_property
+    def max_observation_delay_steps(self) -> int:
+        """The longest observation delay the range can draw, in control periods."""
+        return int(round(self.observation_delay_s[1] * self.control_rate_hz))
 
     @functools.cached_property
     def max_steps(self) -> int:

@@ -17,11 +17,11 @@ import numpy as np
 
 from arsquad.sim import frames
 from arsquad.sim.dynamics import make_state
-from arsquad.sim.layout import S
+from arsquad.sim.layout import P, S
 from arsquad.sim.vehicle import VehicleParams
 from arsquad.tasks import kernels
 from arsquad.tasks.config import TaskConfig
-from arsquad.tasks.kernels import M
+from arsquad.tasks.kernels import M, W
 
 
 class O:
@@ -84,7 +84,24 @@ class Memory:
 
 START_NOISE_SIZE = 12  # position (3), velocity (3), roll/pitch (2), yaw (1), body rates (3)
 DELAY_NOISE = START_NOISE_SIZE  # the column of the action-delay draw
-INIT_NOISE_SIZE = START_NOISE_SIZE + 1
+
+
+class WN:
+    """Columns of the world's draws in sample_init_noise's rows (uniform in [-1, 1], drawn only
+    when the task randomises its world: task.randomizes_world)."""
+
+    OBS_DELAY = DELAY_NOISE + 1
+    MASS = OBS_DELAY + 1
+    INERTIA = MASS + 1
+    THRUST = INERTIA + 1
+    MOTOR_TAU = THRUST + 1
+    WIND_SPEED = MOTOR_TAU + 1
+    WIND_DIRECTION = WIND_SPEED + 1
+    SEED = WIND_DIRECTION + 1  # seeds the episode's own generator (observation noise, gusts)
+    FIRST, SIZE = OBS_DELAY, SEED + 1 - OBS_DELAY
+
+
+INIT_NOISE_SIZE = WN.SEED + 1
 
 
 def sample_init_noise(task: TaskConfig, rng: np.random.Generator | None, n: int = 1) -> np.ndarray:
@@ -93,17 +110,69 @@ def sample_init_noise(task: TaskConfig, rng: np.random.Generator | None, n: int 
     generator per env reproduces the same starts whether the envs are stepped alone or in a
     batch; a task without a delay range draws exactly what it drew before delays existed."""
     width = START_NOISE_SIZE * task.randomize_init + task.randomize_action_delay
+    world = WN.SIZE if task.randomizes_world else 0
     noise = np.zeros((n, INIT_NOISE_SIZE))
-    if width == 0:
+    if width + world == 0:
         return noise
     if rng is None:
-        raise ValueError("randomize_init and an action_delay_s range need a random generator")
-    draws = rng.uniform(-1.0, 1.0, (n, width))
+        raise ValueError(
+            "randomize_init, an action_delay_s range and a randomised world (observation delay or "
+            "noise, domain_randomization) need a random generator"
+        )
+    # one row per episode, in one call: a batch draws what one reset after another draws; the
+    # world's columns come last, so a task without them draws exactly what it drew before
+    draws = rng.uniform(-1.0, 1.0, (n, width + world))
     if task.randomize_init:
         noise[:, :START_NOISE_SIZE] = draws[:, :START_NOISE_SIZE]
     if task.randomize_action_delay:
-        noise[:, DELAY_NOISE] = draws[:, -1]
+        noise[:, DELAY_NOISE] = draws[:, width - 1]
+    if world:
+        noise[:, WN.FIRST : WN.FIRST + WN.SIZE] = draws[:, width:]
     return noise
+
+
+@dataclass(frozen=True)
+class World:
+    """What an episode's world is, batched: each episode's vehicle parameters (the kernel array
+    with its mass, inertia, thrust, motor lag and air), its wind and observation delay
+    (layout kernels.W), its generator's state, and its history of observations."""
+
+    params: np.ndarray  # (N, P.SIZE)
+    world: np.ndarray  # (N, W.SIZE)
+    rng: np.ndarray  # (N,) uint64
+    history: np.ndarray  # (N, L, O.SIZE), newest first; L = the longest observation delay + 1
+
+
+def world_from_noise(task: TaskConfig, params: VehicleParams, noise: np.ndarray) -> World:
+    """The worlds of episodes from draws of sample_init_noise (zeros: the nominal vehicle, no
+    wind, the task's midpoint delay; tasks.episode.start uses the shortest delay and wind)."""
+    n = len(noise)
+    dr = task.domain_randomization
+    rows = np.repeat(params.kernel_array[None], n, axis=0)
+    u = noise[:, WN.FIRST : WN.FIRST + WN.SIZE]
+    if dr.mass_rel > 0:
+        rows[:, P.MASS] *= 1.0 + dr.mass_rel * u[:, WN.MASS - WN.FIRST]
+    if dr.inertia_rel > 0:  # the body's; the mixer keeps P.CTRL_INERTIA, the nominal
+        rows[:, P.INERTIA] *= (1.0 + dr.inertia_rel * u[:, WN.INERTIA - WN.FIRST])[:, None]
+    if dr.thrust_rel > 0:
+        rows[:, P.THRUST_SCALE] = 1.0 + dr.thrust_rel * u[:, WN.THRUST - WN.FIRST]
+    if dr.motor_tau_rel > 0:
+        factor = 1.0 + dr.motor_tau_rel * u[:, WN.MOTOR_TAU - WN.FIRST]
+        rows[:, P.TAU_UP] *= factor
+        rows[:, P.TAU_DOWN] *= factor
+    world = np.zeros((n, W.SIZE))
+    lo, hi = dr.wind_speed_m_s
+    speed = lo + (hi - lo) * 0.5 * (u[:, WN.WIND_SPEED - WN.FIRST] + 1.0)
+    heading = np.pi * u[:, WN.WIND_DIRECTION - WN.FIRST]
+    if hi > 0:
+        world[:, W.WIND_MEAN0] = speed * np.cos(heading)
+        world[:, W.WIND_MEAN0 + 1] = speed * np.sin(heading)
+    lo_s, hi_s = task.observation_delay_s
+    world[:, W.OBS_DELAY] = np.rint((lo_s + (hi_s - lo_s) * 0.5 * (u[:, WN.OBS_DELAY - WN.FIRST] + 1.0)) * task.control_rate_hz)
+    world[:, W.OBS_DELAY] = np.minimum(world[:, W.OBS_DELAY], task.max_observation_delay_steps)
+    rng = np.floor((u[:, WN.SEED - WN.FIRST] + 1.0) * 2.0**52).astype(np.uint64)
+    history = np.zeros((n, task.max_observation_delay_steps + 1, O.SIZE))
+    return World(rows, world, rng, history)
 
 
 def initial_state(

@@ -77,37 +77,51 @@ class EpisodeSpec:
 
 @dataclass(frozen=True)
 class Episodes:
-    """The running state of N episodes: simulator state, task memory, and each episode's action
-    delay with its queue of commands not yet applied."""
+    """The running state of N episodes: simulator state, task memory, each episode's action
+    delay with its queue of commands not yet applied, its world (vehicle parameters, wind,
+    observation delay, generator, observation history) and the observation its policy sees next."""
 
     state: np.ndarray  # (N, S.SIZE)
     memory: core.Memory
     delay_steps: np.ndarray  # (N,) int64 physics steps
     past_commands: np.ndarray  # (N, Q, 4): [:, i] the command of control step t - 1 - i (Q = 0: no delay)
+    world: core.World
+    sensed: np.ndarray  # (N, O.SIZE) the observation the policy acts on next (delayed, noisy)
 
     @property
     def n(self) -> int:
         return self.state.shape[0]
 
+    def _arrays(self) -> tuple:
+        w = self.world
+        return (self.state, self.memory.packed, self.delay_steps, self.past_commands,
+                w.params, w.world, w.rng, w.history, self.sensed)  # fmt: skip
+
+    @staticmethod
+    def _from(a: tuple) -> "Episodes":
+        return Episodes(a[0], core.Memory(a[1]), a[2], a[3], core.World(*a[4:8]), a[8])
+
     def take(self, idx) -> "Episodes":
-        return Episodes(self.state[idx], self.memory.take(idx), self.delay_steps[idx], self.past_commands[idx])
+        return Episodes._from(tuple(x[idx] for x in self._arrays()))
 
     def assign(self, idx, other: "Episodes") -> None:
         """Rows idx replaced by other's rows, in place: for the owner of episodes that no one else
         holds (those a step just returned); put() is the copying form."""
-        self.state[idx], self.memory.packed[idx] = other.state, other.memory.packed
-        self.delay_steps[idx], self.past_commands[idx] = other.delay_steps, other.past_commands
+        for mine, theirs in zip(self._arrays(), other._arrays()):
+            mine[idx] = theirs
 
     def put(self, idx, other: "Episodes") -> "Episodes":
-        state, delay, past = self.state.copy(), self.delay_steps.copy(), self.past_commands.copy()
-        state[idx], delay[idx], past[idx] = other.state, other.delay_steps, other.past_commands
-        return Episodes(state, self.memory.put(idx, other.memory), delay, past)
+        arrays = tuple(x.copy() for x in self._arrays())
+        for mine, theirs in zip(arrays, other._arrays()):
+            mine[idx] = theirs
+        return Episodes._from(arrays)
 
 
 @dataclass(frozen=True)
 class StepResult:
     episodes: Episodes
-    obs: np.ndarray  # (N, O.SIZE)
+    obs: np.ndarray  # (N, O.SIZE) what the policy sees (delayed and noisy if the task says so)
+    true_obs: np.ndarray  # (N, O.SIZE) the observation of the true state
     reward: np.ndarray  # (N,)
     terminated: np.ndarray  # (N,) crash or out of bounds
     truncated: np.ndarray  # (N,) full runtime reached
@@ -116,24 +130,39 @@ class StepResult:
     success: np.ndarray  # (N,), meaningful where terminated | truncated
 
 
-def start(spec: EpisodeSpec, state: np.ndarray, delay_steps: np.ndarray | None = None) -> tuple[Episodes, np.ndarray]:
+def start(
+    spec: EpisodeSpec, state: np.ndarray, delay_steps: np.ndarray | None = None, world: core.World | None = None
+) -> tuple[Episodes, np.ndarray]:
     """Episodes starting from given states (and action delays in physics steps, default the
-    task's shortest); returns them and their first observation."""
+    task's shortest; worlds, default the nominal vehicle with the task's shortest observation
+    delay and lowest wind); returns them and the first observation their policy sees."""
     state = np.array(state, dtype=np.float64, order="C")
     n = state.shape[0]
+    lowest = np.zeros((n, core.INIT_NOISE_SIZE))
+    lowest[:, [core.DELAY_NOISE, core.WN.OBS_DELAY, core.WN.WIND_SPEED]] = -1.0
     if delay_steps is None:
-        delay_steps = core.action_delay_steps(spec.task, spec.params.physics_dt_s, np.full((n, core.INIT_NOISE_SIZE), -1.0))
+        delay_steps = core.action_delay_steps(spec.task, spec.params.physics_dt_s, lowest)
     delay_steps = np.asarray(delay_steps, dtype=np.int64).reshape(n)
     if np.any(delay_steps < 0) or np.any(delay_steps > spec.max_delay_steps):
         raise ValueError(f"action delays must lie in [0, {spec.max_delay_steps}] physics steps")
+    if world is None:
+        world = core.world_from_noise(spec.task, spec.params, lowest)
+    if world.params.shape != (n, spec.params.kernel_array.size) or world.history.shape[1] != spec.task.max_observation_delay_steps + 1:
+        raise ValueError("worlds must match the states (one row each) and the task's observation delay")
+    world = core.World(*(np.array(a, order="C") for a in (world.params, world.world, world.rng, world.history)))
     past = np.broadcast_to(spec.hover_command[:, None, :], (n, spec.command_queue_size, 4)).copy()
-    return Episodes(state, core.initial_memory(spec.task, state), delay_steps, past), core.observation(spec.task, state)
+    obs = core.observation(spec.task, state)
+    sensed = np.empty_like(obs)
+    kernels.start_sensing(spec.task.kernel_array, obs, world.history, world.world, world.rng, sensed)
+    eps = Episodes(state, core.initial_memory(spec.task, state), delay_steps, past, world, sensed)
+    return eps, sensed.copy()
 
 
 def start_from_noise(spec: EpisodeSpec, noise: np.ndarray) -> tuple[Episodes, np.ndarray]:
-    """Episodes from draws of core.sample_init_noise: their start states and action delays."""
+    """Episodes from draws of core.sample_init_noise: their start states, action delays, worlds."""
     state = core.initial_state_from_noise(spec.task, spec.params, noise)
-    return start(spec, state, core.action_delay_steps(spec.task, spec.params.physics_dt_s, noise))
+    delays = core.action_delay_steps(spec.task, spec.params.physics_dt_s, noise)
+    return start(spec, state, delays, core.world_from_noise(spec.task, spec.params, noise))
 
 
 def reset(spec: EpisodeSpec, rng: np.random.Generator | None, n: int) -> tuple[Episodes, np.ndarray]:
@@ -148,20 +177,22 @@ def step(spec: EpisodeSpec, episodes: Episodes, action: np.ndarray) -> StepResul
     n = episodes.n
     if a.shape != (n, ctl.ACTION_SIZE):
         raise ValueError(f"actions must have shape ({n}, {ctl.ACTION_SIZE}), got {a.shape}")
-    state, past, packed = episodes.state.copy(), episodes.past_commands.copy(), episodes.memory.packed.copy()
-    delay = episodes.delay_steps.copy()  # every array of the new episodes is their own (see assign)
+    # every array of the new episodes is their own (see assign)
+    state, packed, delay, past, params, world, rng, hist, _ = (x.copy() for x in episodes._arrays())
     obs = np.empty((n, core.O.SIZE))
+    sensed = np.empty((n, core.O.SIZE))
     reward = np.empty(n)
     flags = np.zeros((n, kernels.F_SIZE))
-    rows = (state, past, delay, packed, a, obs, reward, flags)
-    shared = (spec.control_id, spec.params.kernel_array, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array)
+    rows = (state, past, delay, packed, params, world, rng, hist, a, obs, sensed, reward, flags)
+    shared = (spec.control_id, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array)
     if not all(dynamics.run_in_blocks(kernels.control_step, n, PARALLEL_MIN_ENVS, rows, shared)):
         raise ValueError("actions must be finite (got NaN or inf)")
     is_set = flags > 0.5
     crashed, out = is_set[:, kernels.F_CRASHED], is_set[:, kernels.F_OUT]
     return StepResult(
-        episodes=Episodes(state, core.Memory(packed), delay, past),
-        obs=obs,
+        episodes=Episodes(state, core.Memory(packed), delay, past, core.World(params, world, rng, hist), sensed),
+        obs=sensed.copy(),
+        true_obs=obs,
         reward=reward,
         terminated=crashed | out,
         truncated=is_set[:, kernels.F_TRUNCATED],

@@ -18,7 +18,7 @@ import numpy as np
 
 from arsquad.sim import dynamics
 from arsquad.sim.control import command_from_action_row
-from arsquad.sim.layout import S
+from arsquad.sim.layout import P, S
 from arsquad.tasks.config import TaskConfig
 
 _S_POS0, _S_VEL0, _S_QUAT0, _S_RATES0, _S_CRASHED = S.POS0, S.VEL0, S.QUAT0, S.RATES0, S.CRASHED
@@ -48,7 +48,22 @@ class T:
     HOVER_RMS = 24  # success thresholds, m
     FINAL_ERROR = 25
     WINDOW_ERROR = 26
-    SIZE = 27
+    OBS_STD0 = 27  # (4) observation noise std: position m, velocity m/s, attitude rad, rates rad/s
+    OBS_NOISE = 31  # 1.0: observations are noisy (draws from the episode's generator)
+    GUST_PHI = 32  # the gust's decay per control step, exp(-control period / gust_tau_s)
+    GUST_KICK = 33  # its innovation std per control step, gust_std sqrt(1 - phi^2), m/s
+    GUST_STD = 34  # its stationary std, m/s (0: no gusts, no draws)
+    SIZE = 35
+
+
+class W:
+    """Columns of an episode's world row (what tasks.episode.Episodes.world holds): drawn at the
+    reset (tasks.core.world_from_noise), the gust then evolving step by step."""
+
+    WIND_MEAN0 = 0  # (3) the constant wind, ENU m/s
+    GUST0 = 3  # (3) the gust on top of it, ENU m/s
+    OBS_DELAY = 6  # observation delay, control periods
+    SIZE = 7
 
 
 class M:
@@ -89,6 +104,12 @@ def task_array(task: TaskConfig) -> np.ndarray:
     a[T.WINDOW_START] = task.max_steps - task.takeoff_window_steps
     a[T.HOVER_RMS] = task.hover_rms_error_m
     a[T.FINAL_ERROR], a[T.WINDOW_ERROR] = task.takeoff_final_error_m, task.takeoff_window_error_m
+    n = task.observation_noise
+    a[T.OBS_STD0 : T.OBS_STD0 + 4] = n.position_m, n.velocity_m_s, n.attitude_rad, n.body_rates_rad_s
+    a[T.OBS_NOISE] = float(n.any)
+    dr = task.domain_randomization
+    phi = math.exp(-task.control_dt_s / dr.gust_tau_s)
+    a[T.GUST_PHI], a[T.GUST_KICK], a[T.GUST_STD] = phi, dr.gust_std_m_s * math.sqrt(1.0 - phi * phi), dr.gust_std_m_s
     return a
 
 
@@ -114,6 +135,13 @@ _T_TARGET0 = T.TARGET0
 _T_WINDOW_ERROR = T.WINDOW_ERROR
 _T_WINDOW_START = T.WINDOW_START
 _T_WORST = T.WORST
+_T_OBS_STD0 = T.OBS_STD0
+_T_OBS_NOISE = T.OBS_NOISE
+_T_GUST_PHI = T.GUST_PHI
+_T_GUST_KICK = T.GUST_KICK
+_T_GUST_STD = T.GUST_STD
+_W_WIND_MEAN0, _W_GUST0, _W_OBS_DELAY = W.WIND_MEAN0, W.GUST0, W.OBS_DELAY
+_P_WIND0 = P.WIND0
 _M_CROSSED = M.CROSSED
 _M_PREV_HEIGHT_ERROR = M.PREV_HEIGHT_ERROR
 _M_SQ_ERROR_COUNT = M.SQ_ERROR_COUNT
@@ -200,6 +228,101 @@ def success_row(ta, st, e, mem, failed):
     return final_error <= ta[_T_FINAL_ERROR] and mem[e, _M_WINDOW_MAX] <= ta[_T_WINDOW_ERROR]
 
 
+# ---- the episode's world: its generator, the wind, what the policy senses ----------------------
+# splitmix64 (Steele, Lea & Flood 2014): one uint64 state per episode, so every path that steps an
+# episode (fused rollout, step by step, vector env) draws the same numbers in the same order
+_SM_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_SM_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_SM_MIX2 = np.uint64(0x94D049BB133111EB)
+_SM_S30, _SM_S27, _SM_S31, _SM_S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def uniform_row(rng, e):
+    """A uniform draw in (0, 1) from episode e's generator rng[e] (uint64, advanced)."""
+    x = rng[e] + _SM_GOLDEN
+    rng[e] = x
+    z = (x ^ (x >> _SM_S30)) * _SM_MIX1
+    z = (z ^ (z >> _SM_S27)) * _SM_MIX2
+    z = z ^ (z >> _SM_S31)
+    return (float(z >> _SM_S11) + 0.5) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def normal_row(rng, e):
+    """A standard normal draw (Box-Muller, two uniforms) from episode e's generator."""
+    u1 = uniform_row(rng, e)
+    u2 = uniform_row(rng, e)
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def wind_row(ta, world, e, rng, pe):
+    """Before a control step's physics: the gust's Ornstein-Uhlenbeck step (none without gusts),
+    then the air velocity (constant wind + gust, held over the control period) into the vehicle
+    parameter row pe (P.WIND)."""
+    if ta[_T_GUST_STD] > 0.0:
+        phi, kick = ta[_T_GUST_PHI], ta[_T_GUST_KICK]
+        for a in range(3):
+            world[e, _W_GUST0 + a] = phi * world[e, _W_GUST0 + a] + kick * normal_row(rng, e)
+    for a in range(3):
+        pe[_P_WIND0 + a] = world[e, _W_WIND_MEAN0 + a] + world[e, _W_GUST0 + a]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def sense_row(ta, obs, o, hist, world, e, rng, out, oo):
+    """What the policy sees: the true observation obs[o] enters episode e's history hist[e]
+    (newest first), and out[oo] = the one of the episode's observation delay ago, plus noise."""
+    for j in range(hist.shape[1] - 1, 0, -1):
+        for c in range(13):
+            hist[e, j, c] = hist[e, j - 1, c]
+    for c in range(13):
+        hist[e, 0, c] = obs[o, c]
+    d = int(world[e, _W_OBS_DELAY])
+    for c in range(13):
+        out[oo, c] = hist[e, d, c]
+    if ta[_T_OBS_NOISE] < 0.5:
+        return
+    for c in range(3):  # position error, velocity: additive
+        out[oo, c] += ta[_T_OBS_STD0] * normal_row(rng, e)
+    for c in range(3, 6):
+        out[oo, c] += ta[_T_OBS_STD0 + 1] * normal_row(rng, e)
+    # attitude: the quaternion turned by a small body rotation d (q (x) (1, d / 2), normalised)
+    s_att = 0.5 * ta[_T_OBS_STD0 + 2]
+    dx, dy, dz = s_att * normal_row(rng, e), s_att * normal_row(rng, e), s_att * normal_row(rng, e)
+    qw, qx, qy, qz = out[oo, 6], out[oo, 7], out[oo, 8], out[oo, 9]
+    nw = qw - (qx * dx + qy * dy + qz * dz)
+    nx = qx + (qw * dx + qy * dz - qz * dy)
+    ny = qy + (qw * dy - qx * dz + qz * dx)
+    nz = qz + (qw * dz + qx * dy - qy * dx)
+    norm = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    if nw < 0.0:
+        norm = -norm  # q and -q are one rotation: the observation keeps w >= 0
+    out[oo, 6], out[oo, 7], out[oo, 8], out[oo, 9] = nw / norm, nx / norm, ny / norm, nz / norm
+    for c in range(10, 13):
+        out[oo, c] += ta[_T_OBS_STD0 + 3] * normal_row(rng, e)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def start_sensing(ta, obs, hist, world, rng, out):
+    """At an episode's start: the gust from its stationary distribution, the history filled with
+    the start's observation (the sensor has held it), and the first observation the policy sees."""
+    for e in range(obs.shape[0]):
+        if ta[_T_GUST_STD] > 0.0:
+            for a in range(3):
+                world[e, _W_GUST0 + a] = ta[_T_GUST_STD] * normal_row(rng, e)
+        for j in range(hist.shape[1]):
+            for c in range(13):
+                hist[e, j, c] = obs[e, c]
+        sense_row(ta, obs, e, hist, world, e, rng, out, e)
+
+
+@numba.njit(cache=True)
+def new_params_row(params):
+    """A work row for one episode's vehicle parameters (with its wind), one per thread."""
+    return np.empty(params.shape[1])
+
+
 # ---- batches of rows (tasks.core's functions) --------------------------------------------------
 @numba.njit(cache=True, error_model="numpy")
 def observe_batch(ta, state, obs):
@@ -277,21 +400,27 @@ def task_step_row(ta, st, e, mem, obs, o, flags):
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
-def control_step(state, past, delay, mem, action, obs, reward, flags, level, p, dt, k, ta):
-    """One control step of N episodes in place: normalised actions (N, 4) -> commands -> physics
-    (with the action delay) -> task. Returns False if an action was not finite (nothing of
-    that row is changed)."""
+def control_step(state, past, delay, mem, params, world, rng, hist, action, obs, sensed, reward, flags, level, dt, k, ta):
+    """One control step of N episodes in place: normalised actions (N, 4) -> commands -> the
+    wind -> physics (with the action delay; each episode's own vehicle parameters params[e]) ->
+    task -> the true observation obs[e] and the one the policy sees, sensed[e]. Returns False
+    if an action was not finite (nothing of that row is changed)."""
     w = dynamics.new_work()
     queue = new_queue(past)
     fl = np.zeros(F_SIZE)
-    decay_up, decay_down = dynamics.lag_decays(p, dt)
+    pe = new_params_row(params)
     ok = True
     for e in range(state.shape[0]):
-        if not command_from_action_row(action, e, level, p, queue, 0):
+        for c in range(pe.size):
+            pe[c] = params[e, c]
+        if not command_from_action_row(action, e, level, pe, queue, 0):
             ok = False
             continue
-        fly_row(state, e, queue, past, delay[e], level, p, dt, k, decay_up, decay_down, w)
+        decay_up, decay_down = dynamics.lag_decays(pe, dt)
+        wind_row(ta, world, e, rng, pe)
+        fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
         reward[e] = task_step_row(ta, state, e, mem, obs, e, fl)
+        sense_row(ta, obs, e, hist, world, e, rng, sensed, e)
         for c in range(F_SIZE):
             flags[e, c] = fl[c]
     return ok

@@ -74,7 +74,7 @@ def rollout(
             crashed[ended] = r.crashed[done]
             out[ended] = r.out_of_bounds[done]
             rms[ended] = core.rms_error_second_half_m(r.episodes.memory)[done]
-            final_err[ended] = np.linalg.norm(r.obs[done][:, core.O.POS_ERR], axis=1)
+            final_err[ended] = np.linalg.norm(r.true_obs[done][:, core.O.POS_ERR], axis=1)
             keep = ~done
             active = active[keep]
             episodes = r.episodes.take(keep)

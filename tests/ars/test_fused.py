@@ -13,13 +13,16 @@ from arsquad.sim import dynamics
 from arsquad.sim.vehicle import load_vehicle
 from arsquad.tasks import core, episode
 from arsquad.tasks.config import load_task
-from arsquad.tasks.core import O
+from arsquad.sim.layout import P
+from arsquad.tasks.core import O, W
 from arsquad.tasks.episode import EpisodeSpec
 
 
-def _plain_loop(spec, state, delays, weights, policy_of, offset, mean, inv_std):
+def _plain_loop(spec, state, delays, weights, policy_of, offset, mean, inv_std, world=None):
     """Reference: each episode alone, physics one dynamics.step per physics step with the
-    command of step (g - delay) // k, then the task functions of tasks.core."""
+    command of step (g - delay) // k, then the task functions of tasks.core. With a world (no
+    gusts, no observation noise): each episode's own parameter row with its constant wind, and
+    the policy acting on the observation of its observation delay ago."""
     k = spec.physics_steps_per_control
     hover = ctl.action_to_command(spec.hover_action[None], spec.params, spec.control)
     out = {key: [] for key in ("returns", "steps", "success", "crashed", "out", "rms", "final")}
@@ -28,14 +31,20 @@ def _plain_loop(spec, state, delays, weights, policy_of, offset, mean, inv_std):
         s = state[e : e + 1].copy()
         memory = core.initial_memory(spec.task, s)
         commands, total, g = [], 0.0, 0
+        rows, history, lag = None, [], 0
+        if world is not None:
+            rows = world.params[e : e + 1].copy()
+            rows[:, P.WIND] = world.world[e, W.WIND_MEAN0 : W.WIND_MEAN0 + 3]
+            lag = int(world.world[e, W.OBS_DELAY])
         for t in range(spec.task.max_steps):
-            obs = core.observation(spec.task, s)
+            history.append(core.observation(spec.task, s))
+            obs = history[max(t - lag, 0)]
             seen.setdefault(t, []).append(obs[0])
             action = linear_actions(weights[policy_of[e]], offset, mean, inv_std, obs)
             commands.append(ctl.action_to_command(action, spec.params, spec.control))
             for _ in range(k):
                 src = (g - delays[e]) // k
-                s = dynamics.step(s, commands[src] if src >= 0 else hover, spec.params, spec.control)
+                s = dynamics.step(s, commands[src] if src >= 0 else hover, spec.params, spec.control, param_rows=rows)
                 g += 1
             crashed, oob = core.termination(spec.task, s)
             failed = crashed | oob
@@ -56,11 +65,11 @@ def _plain_loop(spec, state, delays, weights, policy_of, offset, mean, inv_std):
     return {key: np.array(v) for key, v in out.items()}, acc
 
 
-def _case(task, vehicle, control, delay_s, n=12, seed=0):
+def _case(task, vehicle, control, delay_s, n=12, seed=0, **world):
     # hover: a narrow box, so that some episodes end early (out of bounds)
     box = {"bounds_min_enu_m": (-150.0, -150.0, 9.4), "bounds_max_enu_m": (150.0, 150.0, 10.6)}
     extra = {"runtime_s": 1.0, **box} if task == "hover" else {"runtime_s": 2.5}
-    task_cfg = load_task(task, randomize_init=True, action_delay_s=delay_s, **extra)
+    task_cfg = load_task(task, randomize_init=True, action_delay_s=delay_s, **extra, **world)
     spec = EpisodeSpec(load_vehicle(vehicle), task_cfg, control)
     eps, _ = episode.reset(spec, np.random.default_rng(seed), n)
     rng = np.random.default_rng(seed + 1)
@@ -138,3 +147,60 @@ def test_fused_traces_equal_the_step_by_step_tracer():
     for i in record:
         for name, value in want.traces[i].__dict__.items():
             np.testing.assert_array_equal(getattr(got.traces[i], name), value, err_msg=f"episode {i}: {name}")
+
+
+# a randomised world without gusts or observation noise: the plain loop can follow it
+WORLD = {
+    "observation_delay_s": (0.0, 0.06),
+    "domain_randomization": {"mass_rel": 0.2, "inertia_rel": 0.2, "thrust_rel": 0.1, "motor_tau_rel": 0.3,
+                             "wind_speed_m_s": (0.0, 6.0)},
+}  # fmt: skip
+# and everything: the step-by-step path (tasks.episode.step) and the vector env must follow it
+ROBUST = {
+    **WORLD,
+    "observation_noise": {"position_m": 0.02, "velocity_m_s": 0.05, "attitude_rad": 0.01, "body_rates_rad_s": 0.05},
+    "domain_randomization": {**WORLD["domain_randomization"], "gust_std_m_s": 1.0, "gust_tau_s": 1.0},
+}
+
+
+@pytest.mark.parametrize("control", ["motors", "ctbr"])
+def test_fused_rollout_equals_plain_loop_in_a_randomised_world(control):
+    spec, eps, weights, policy_of, offset, mean, inv_std = _case("hover", "x500", control, (0.0, 0.04), n=16, **WORLD)
+    assert len(set(eps.world.world[:, W.OBS_DELAY])) > 1 and len(set(eps.world.params[:, P.MASS])) == 16
+    got, seen = fused.rollout_linear(spec, eps, weights, offset, mean, inv_std, policy_of, keep_observations=True)
+    want, acc = _plain_loop(spec, eps.state, eps.delay_steps, weights, policy_of, offset, mean, inv_std, eps.world)
+    for key, field in (("returns", "returns"), ("steps", "steps"), ("success", "success"), ("crashed", "crashed"),
+                       ("out", "out_of_bounds"), ("rms", "rms_error_second_half_m"), ("final", "final_position_error_m")):  # fmt: skip
+        np.testing.assert_array_equal(getattr(got, field), want[key], err_msg=key)
+    stat, ref = fused.state_statistics(seen, got.steps).stat(), acc.stat()
+    np.testing.assert_array_equal(stat.mean, ref.mean)
+    # the world matters: the nominal world gives other returns
+    nominal, _ = fused.rollout_linear(spec, episode.start(spec, eps.state, eps.delay_steps)[0], weights, offset, mean,
+                                      inv_std, policy_of)  # fmt: skip
+    assert not np.array_equal(nominal.returns, got.returns)
+
+
+@pytest.mark.parametrize("control", ["motors", "ctbr"])
+def test_fused_rollout_equals_step_by_step_with_noise_and_gusts(control):
+    """(tests/envs: the vector env equals single envs, which step through tasks.episode.step.)"""
+    from arsquad.tasks import rollout
+
+    spec, eps, weights, policy_of, offset, mean, inv_std = _case("hover", "x500", control, (0.0, 0.04), n=12, **ROBUST)
+    record = tuple(range(12))
+    got, seen = fused.rollout_linear(spec, eps, weights, offset, mean, inv_std, policy_of, keep_observations=True,
+                                     record=record)  # fmt: skip
+    observed = {}
+
+    def observe(obs, idx):
+        for o, i in zip(obs, idx):
+            observed.setdefault(int(i), []).append(o.copy())
+
+    policy = lambda o, idx: linear_actions(weights[policy_of[idx]], offset, mean, inv_std, o)  # noqa: E731
+    want = rollout.rollout(spec, policy, eps, eps.sensed.copy(), record=record, observer=observe)
+    for field in ("returns", "steps", "success", "crashed", "out_of_bounds", "rms_error_second_half_m",
+                  "final_position_error_m"):  # fmt: skip
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+    for i in record:
+        np.testing.assert_array_equal(seen[i, : got.steps[i]], np.array(observed[i]), err_msg=f"episode {i}")
+        np.testing.assert_array_equal(got.traces[i].position_enu_m, want.traces[i].position_enu_m)
+    assert got.steps.min() < spec.task.max_steps  # early ends too

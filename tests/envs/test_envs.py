@@ -74,12 +74,37 @@ def test_vector_env_equals_sync_when_starts_run_out_and_on_two_threads(monkeypat
     _assert_native_equals_sync("motors", (0.0, 0.04))
 
 
-def _assert_native_equals_sync(control, delay_s):
+# observation latency and noise, the randomised vehicle, wind and gusts (tasks.config)
+ROBUST = dict(
+    observation_delay_s=(0.0, 0.06),
+    observation_noise={"position_m": 0.02, "velocity_m_s": 0.05, "attitude_rad": 0.01, "body_rates_rad_s": 0.05},
+    domain_randomization={"mass_rel": 0.2, "inertia_rel": 0.2, "thrust_rel": 0.1, "motor_tau_rel": 0.2,
+                          "wind_speed_m_s": (0.0, 6.0), "gust_std_m_s": 1.0},
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("control", ["motors", "ctbr"])
+def test_vector_env_equals_sync_vector_env_in_a_randomised_world(control):
+    """The same through autoresets with the world randomised: each new episode draws its own
+    vehicle, wind and delays, and the noise and gusts follow the episode's own generator."""
+    _assert_native_equals_sync(control, (0.0, 0.04), **ROBUST)
+
+
+def test_vector_env_equals_sync_in_a_randomised_world_when_starts_run_out_on_two_threads(monkeypatch):
+    from arsquad.envs import vector
+
+    monkeypatch.setattr(vector, "RESETS_AHEAD", 2)
+    monkeypatch.setattr(vector, "PARALLEL_MIN_ENVS", 2)
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "2")
+    _assert_native_equals_sync("ctbr", (0.0, 0.04), **ROBUST)
+
+
+def _assert_native_equals_sync(control, delay_s, **world):
     n = 5
     kwargs = dict(
         vehicle="x500", control=control, randomize_init=True, runtime_s=0.8,
         start_position_enu_m=(0, 0, 0.3), target_position_enu_m=(0, 0, 0.3),
-        init_randomization={"position_m": 0.1}, action_delay_s=delay_s,
+        init_randomization={"position_m": 0.1}, action_delay_s=delay_s, **world,
     )  # fmt: skip
     native = gym.make_vec("arsquad/Hover-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
     reference = SyncVectorEnv([lambda: QuadEnv(task="hover", **kwargs) for _ in range(n)])
