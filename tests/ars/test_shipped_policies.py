@@ -39,7 +39,7 @@ def test_robust_policy_succeeds_on_100_randomised_nominal_episodes(name):
     policy = load(POLICIES / f"{name}.yaml")
     assert f"{policy.task}-{policy.vehicle}-{policy.control}-robust" == name
     overrides = policy.provenance["task_overrides"]
-    assert overrides["observation_delay_s"][1] > 0 and overrides["action_delay_s"][1] >= 0.06
+    assert overrides["action_delay_s"][1] >= 0.06 and overrides["domain_randomization"]["mass_rel"] >= 0.1
     assert overrides["observation_noise"]["position_m"] > 0 and overrides["domain_randomization"]["wind_speed_m_s"][1] >= 3
     spec = evaluate.policy_spec(policy, task="hover", randomize=True)
     assert not spec.task.randomizes_world and spec.task.action_delay_s == (0.0, 0.0)
