@@ -15,7 +15,6 @@ landing, lands and disarms.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 import time
@@ -36,7 +35,7 @@ from bridge.pilot.px4 import Px4Sequence
 from bridge.pilot.requests import Request, Retry
 from bridge.pilot.safety import SafetyLimits, safety_trip
 from bridge.pilot.setpoint import checked_action, setpoint_message, thrust_scale
-from bridge.pilot.telemetry import heading_aligned, position_velocity_ned, state_from_telemetry, yaw_enu_rad
+from bridge.pilot.telemetry import PositionHistory, heading_aligned, state_from_telemetry, yaw_enu_rad
 
 POSITION_HISTORY = 16  # LOCAL_POSITION_NED samples kept for velocity "position" (0.3 s at 50 Hz)
 HOVER_SAMPLE_S = 1.0  # autopilot seconds of steady hold whose thrust setpoints give PX4's hover thrust
@@ -138,7 +137,7 @@ class Pilot:
         self.heading_offset_rad: float | None = None  # set at the policy's start
         if config.velocity not in ("estimate", "position"):
             raise PilotError(f"velocity must be estimate or position (got {config.velocity!r})")
-        self._positions: collections.deque = collections.deque(maxlen=POSITION_HISTORY)  # (time_boot_ms, NED m)
+        self._positions = PositionHistory(POSITION_HISTORY)
         if config.yaw not in ("auto", "policy", "hold"):
             raise PilotError(f"yaw must be auto, policy or hold (got {config.yaw!r})")
         self.lockstep = False
@@ -264,10 +263,9 @@ class Pilot:
         lpn = latest["LOCAL_POSITION_NED"]
         velocity_ned = None
         if self.config.velocity == "position":
-            if not self._positions or self._positions[-1][0] != lpn.time_boot_ms:
-                self._positions.append((lpn.time_boot_ms, (lpn.x, lpn.y, lpn.z)))
+            self._positions.add(lpn)
             if self.heading_offset_rad is not None:  # under the policy only: the takeoff's hold is judged as PX4 sees it
-                velocity_ned = position_velocity_ned(*zip(*self._positions))  # None until 3 samples: the estimate's
+                velocity_ned = self._positions.velocity_ned()  # None until 3 samples: the estimate's
         s = state_from_telemetry(lpn, latest["ATTITUDE_QUATERNION"], actuators, self.params.max_rotor_speed_rad_s,
                                  velocity_ned_m_s=velocity_ned)  # fmt: skip
         if self.heading_offset_rad is None:

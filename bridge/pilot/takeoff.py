@@ -12,11 +12,10 @@ is steady. Both judged on the autopilot's positions, not its velocity estimate:
 
 from __future__ import annotations
 
-import collections
 import math
 
 from bridge.pilot.link import PilotError
-from bridge.pilot.telemetry import position_velocity_ned
+from bridge.pilot.telemetry import PositionHistory
 
 START_HEIGHT_TOLERANCE_M = 1.0
 STEADY_SPEED_M_S = 0.3
@@ -29,16 +28,14 @@ class StartCheck:
 
     def __init__(self, start_up_m: float) -> None:
         self.start_up_m = start_up_m
-        self._positions: collections.deque = collections.deque(maxlen=256)  # (time_boot_ms, NED m)
+        self._positions = PositionHistory(256)
         self.up_m = math.nan
         self.speed_m_s = math.nan
 
     def update(self, lpn) -> bool:
-        if not self._positions or self._positions[-1][0] != lpn.time_boot_ms:
-            self._positions.append((lpn.time_boot_ms, (lpn.x, lpn.y, lpn.z)))
+        self._positions.add(lpn)
         self.up_m = -float(lpn.z)
-        covered_s = (self._positions[-1][0] - self._positions[0][0]) / 1000.0
-        v = position_velocity_ned(*zip(*self._positions), span_s=STEADY_SPAN_S) if covered_s >= STEADY_SPAN_S else None
+        v = self._positions.velocity_ned(STEADY_SPAN_S) if self._positions.covered_s() >= STEADY_SPAN_S else None
         self.speed_m_s = math.nan if v is None else math.sqrt(float(v @ v))
         return abs(self.up_m - self.start_up_m) < START_HEIGHT_TOLERANCE_M and self.speed_m_s < STEADY_SPEED_M_S
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import collections
+
 import struct
 
 import numpy as np
@@ -66,6 +68,26 @@ def position_velocity_ned(time_boot_ms, positions_ned_m, span_s: float = POSITIO
     t = t_ms[recent]
     dt = (t - t.mean()) / 1000.0
     return (dt @ (p[recent] - p[recent].mean(axis=0))) / (dt @ dt)
+
+
+class PositionHistory:
+    """The recent LOCAL_POSITION_NED positions (one per time stamp, up to `size`), and the
+    velocity they show (position_velocity_ned)."""
+
+    def __init__(self, size: int) -> None:
+        self._samples: collections.deque = collections.deque(maxlen=size)  # (time_boot_ms, NED m)
+
+    def add(self, lpn) -> None:
+        if not self._samples or self._samples[-1][0] != lpn.time_boot_ms:
+            self._samples.append((lpn.time_boot_ms, (lpn.x, lpn.y, lpn.z)))
+
+    def covered_s(self) -> float:
+        """Seconds from the oldest sample kept to the newest (0 with fewer than two)."""
+        return (self._samples[-1][0] - self._samples[0][0]) / 1000.0 if self._samples else 0.0
+
+    def velocity_ned(self, span_s: float = POSITION_VELOCITY_SPAN_S):
+        """position_velocity_ned of the samples kept (None with too few)."""
+        return position_velocity_ned(*zip(*self._samples), span_s=span_s) if self._samples else None
 
 
 def heading_aligned(state: np.ndarray, yaw_offset_rad: float, pivot_enu_m) -> np.ndarray:
