@@ -47,8 +47,9 @@ def quat_canonical(q: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def _matrix_rows(w, x, y, z) -> list:
-    """The rotation matrix of quaternion (w, x, y, z), row by row: floats or arrays alike."""
+def quat_matrix_rows(w, x, y, z) -> list:
+    """The rotation matrix of quaternion (w, x, y, z) as a list of 3 rows: floats or arrays alike
+    (in Python floats it is `quat_to_matrix` of one quaternion without making an array)."""
     return [
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -61,8 +62,8 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.ndim == 1:  # one quaternion (the MAVLink and SITL servers, every step): the same
         # arithmetic in Python floats, without a dozen small-array operations
-        return np.array(_matrix_rows(*q.tolist()))
-    rows = _matrix_rows(*np.moveaxis(q, -1, 0))
+        return np.array(quat_matrix_rows(*q.tolist()))
+    rows = quat_matrix_rows(*np.moveaxis(q, -1, 0))
     return np.stack([np.stack(row, -1) for row in rows], axis=-2)
 
 
@@ -133,6 +134,17 @@ _M_NED_FRD_TO_ENU_FLU = _M_ENU_FLU_TO_NED_FRD.T
 def quat_enu_flu_to_ned_frd(q_enu_flu: np.ndarray) -> np.ndarray:
     """Attitude body(FLU)->world(ENU) as body(FRD)->world(NED): q_ned_enu (x) q (x) q_flu_frd."""
     return quat_canonical(np.asarray(q_enu_flu, dtype=float) @ _M_ENU_FLU_TO_NED_FRD.T)
+
+
+_ENU_FLU_TO_NED_FRD_ROWS = tuple(tuple(float(v) for v in row) for row in _M_ENU_FLU_TO_NED_FRD)
+
+
+def quat_enu_flu_to_ned_frd_floats(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """`quat_enu_flu_to_ned_frd` of one quaternion in Python floats, bit for bit and zero signs
+    alike (each component the dot product from 0.0 in column order, as numpy's matrix product
+    adds it): what the lockstep servers convert thousands of times a second."""
+    out = [(((0.0 + a * w) + b * x) + c * y) + d * z for a, b, c, d in _ENU_FLU_TO_NED_FRD_ROWS]
+    return tuple(-v for v in out) if out[0] < 0 else tuple(out)
 
 
 def quat_ned_frd_to_enu_flu(q_ned_frd: np.ndarray) -> np.ndarray:

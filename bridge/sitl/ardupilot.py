@@ -37,6 +37,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -69,8 +70,7 @@ def mavlink_port(instance: int) -> int:
     return MAVLINK_BASE_PORT + INSTANCE_PORT_STEP * instance
 
 
-@dataclass(frozen=True)
-class ServoPacket:
+class ServoPacket(NamedTuple):  # (a tuple: made for every frame, cheaper than a frozen dataclass)
     frame_rate_hz: int
     frame_count: int
     pwm_us: tuple[int, ...]  # 16 or 32 channels; channel i is SERVO(i+1)
@@ -240,9 +240,9 @@ def parameter_file_text(params: VehicleParams) -> str:
 
 
 # ---- state replies (physics -> ArduPilot) -------------------------------------------------------
-_REPLY = (
-    '\n{{"timestamp":{:.9f},"imu":{{"gyro":[{:.9g},{:.9g},{:.9g}],"accel_body":[{:.9g},{:.9g},{:.9g}]}},'
-    '"position":[{:.9g},{:.9g},{:.9g}],"velocity":[{:.9g},{:.9g},{:.9g}],"quaternion":[{:.9g},{:.9g},{:.9g},{:.9g}]}}\n'
+_REPLY = (  # %-formatting: the same digits as str.format's, in less time
+    '\n{"timestamp":%.9f,"imu":{"gyro":[%.9g,%.9g,%.9g],"accel_body":[%.9g,%.9g,%.9g]},'
+    '"position":[%.9g,%.9g,%.9g],"velocity":[%.9g,%.9g,%.9g],"quaternion":[%.9g,%.9g,%.9g,%.9g]}\n'
 )
 
 
@@ -252,9 +252,9 @@ def encode_state_reply(time_s: float, truth, home_ned_m=(0.0, 0.0, 0.0)) -> byte
     velocity m/s NED, quaternion wxyz body FRD -> NED; `truth` a `Truth` or a `StepTruth`
     (the same values), the text from one format string."""
     (n, e, d), (hn, he, hd) = truth.p_ned_m, home_ned_m
-    return _REPLY.format(
+    return (_REPLY % (
         time_s, *truth.rates_frd_rad_s, *truth.specific_force_frd_m_s2, n - hn, e - he, d - hd, *truth.v_ned_m_s, *truth.q_ned_frd
-    ).encode()
+    )).encode()
 
 
 # ---- the physics (stateful, no sockets) --------------------------------------------------------

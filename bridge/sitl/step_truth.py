@@ -4,8 +4,8 @@ every step (pure).
 `bridge.messages.Truth` converts a state row lazily with numpy operations on 3- and 4-vectors;
 for one vehicle at thousands of steps a second those small-array operations were most of the
 server's time. `StepTruth` has the same fields (same names, NED/FRD, SI) as tuples of floats and
-the same values: every conversion is arsquad.sim.frames' own, either called
-(`quat_enu_flu_to_ned_frd`, `quat_to_matrix`) or sampled once from it (its vector maps only
+the same values: every conversion is arsquad.sim.frames' own, either called (its float paths
+`quat_enu_flu_to_ned_frd_floats`, `quat_matrix_rows`) or sampled once from it (its vector maps only
 permute and negate components, so each output is one input component times +1 or -1, exactly as
 frames computes it). tests/sitl/test_step_truth.py holds it equal to `Truth`.
 """
@@ -35,12 +35,13 @@ def _sampled_signed_permutation(f) -> tuple[tuple[int, float], ...]:
 _ENU_TO_NED = _sampled_signed_permutation(frames.enu_to_ned)
 _FLU_TO_FRD = _sampled_signed_permutation(frames.flu_to_frd)
 _MAG_NED = tuple(float(v) for v in EARTH_FIELD_NED_GAUSS)
-_POS0, _VEL0, _RATES0, _QUAT = S.POS.start, S.VEL.start, S.RATES.start, S.QUAT
+_POS0, _VEL0, _RATES0, _QUAT0 = S.POS.start, S.VEL.start, S.RATES.start, S.QUAT.start
 
 
-def _mapped(perm, v, offset: int = 0) -> tuple[float, float, float]:
-    (i, a), (j, b), (k, c) = perm
-    return (v[offset + i] * a, v[offset + j] * b, v[offset + k] * c)
+# the state row's position and velocity (ENU -> NED) and body rates (FLU -> FRD) as 9 picks
+_ROW_PICKS = tuple(
+    (offset + i, sign) for offset, perm in ((_POS0, _ENU_TO_NED), (_VEL0, _ENU_TO_NED), (_RATES0, _FLU_TO_FRD)) for i, sign in perm
+)
 
 
 class StepTruth:
@@ -54,15 +55,13 @@ class StepTruth:
         accel_enu_m_s2 a sequence of 3 floats (numpy scalars would work, slowly)."""
         row = state_row.tolist()
         self.time_us = int(time_us)
-        self.p_ned_m = _mapped(_ENU_TO_NED, row, _POS0)
-        self.v_ned_m_s = _mapped(_ENU_TO_NED, row, _VEL0)
-        self.a_ned_m_s2 = a = _mapped(_ENU_TO_NED, accel_enu_m_s2)
-        self.rates_frd_rad_s = _mapped(_FLU_TO_FRD, row, _RATES0)
-        q = frames.quat_enu_flu_to_ned_frd(state_row[_QUAT])
-        self.q_ned_frd = tuple(q.tolist())
+        p0, p1, p2, v0, v1, v2, w0, w1, w2 = [row[i] * sign for i, sign in _ROW_PICKS]
+        self.p_ned_m, self.v_ned_m_s, self.rates_frd_rad_s = (p0, p1, p2), (v0, v1, v2), (w0, w1, w2)
+        self.a_ned_m_s2 = a = tuple([accel_enu_m_s2[i] * sign for i, sign in _ENU_TO_NED])
+        self.q_ned_frd = q = frames.quat_enu_flu_to_ned_frd_floats(*row[_QUAT0:_QUAT0 + 4])
         # specific force (acceleration - gravity) and the Earth's field rotated from NED into the
         # body: by the transpose of q's matrix, which is bit for bit the matrix of q's conjugate
-        (r00, r10, r20), (r01, r11, r21), (r02, r12, r22) = frames.quat_to_matrix(q).tolist()
+        (r00, r10, r20), (r01, r11, r21), (r02, r12, r22) = frames.quat_matrix_rows(*q)
         # (the sums in the order numpy's einsum adds them here, so the values are Truth's bit for
         # bit on this numpy; the test holds them equal to 1e-12 whatever the order)
         fx, fy, fz = a[0] - 0.0, a[1] - 0.0, a[2] - gravity_m_s2

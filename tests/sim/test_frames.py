@@ -210,3 +210,19 @@ def test_one_quaternion_gives_the_batched_matrix_bit_for_bit():
     batched = F.quat_to_matrix(q)
     assert np.array_equal(np.array([F.quat_to_matrix(qi) for qi in q]), batched)
     assert F.quat_to_matrix(q[0]).shape == (3, 3)
+
+
+def test_one_quaternion_in_floats_converts_bit_for_bit_zero_signs_alike():
+    """quat_enu_flu_to_ned_frd_floats (the lockstep servers' path) is the array function exactly:
+    random attitudes, and every quaternion of components 0, -0, +-0.5, +-1 (signed zeros and
+    the canonical sign flip included)."""
+    import itertools
+
+    rng = np.random.default_rng(8)
+    q = rng.normal(size=(2000, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    grid = np.array(list(itertools.product([0.0, -0.0, 0.5, -0.5, 1.0, -1.0], repeat=4)))
+    for qi in np.concatenate([q, grid]):
+        got = np.array(F.quat_enu_flu_to_ned_frd_floats(*qi.tolist()))
+        want = F.quat_enu_flu_to_ned_frd(qi)
+        assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want)), qi
