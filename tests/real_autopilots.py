@@ -52,10 +52,33 @@ def _ports_free(ports: list[int]) -> bool:
     return True
 
 
+def _xdist_worker() -> tuple[int, int] | None:
+    """(this pytest-xdist worker's index, the number of workers), or None outside xdist."""
+    worker, count = os.environ.get("PYTEST_XDIST_WORKER", ""), os.environ.get("PYTEST_XDIST_WORKER_COUNT", "")
+    if not (worker.startswith("gw") and worker[2:].isdigit() and count.isdigit()):
+        return None
+    return int(worker[2:]), int(count)
+
+
+def _instances(first: int, last: int, block: int) -> range:
+    """The instance numbers this process may take from first..last-1: all of them outside xdist;
+    under xdist, worker k takes every n-th of the first `block` (k, k + n, ...), so that two
+    workers never pick the same number (their free-port checks would race)."""
+    worker = _xdist_worker()
+    if worker is None:
+        return range(first, last)
+    k, n = worker
+    if k >= n or n > block:
+        raise RuntimeError(f"xdist worker {k} of {n}: at most {block} workers share instances {first}..{first + block - 1}")
+    return range(first + k, min(first + block, last), n)
+
+
 def free_px4_instance(first: int = 20, last: int = 60) -> int:
     """A PX4 instance number (`px4 -i N`) whose lock file is absent and whose ports are free:
-    simulator TCP 4560+N, API UDP 14540+N and 14580+N, GCS UDP 14550+N and 18570+N. Never 0."""
-    for n in range(first, last):
+    simulator TCP 4560+N, API UDP 14540+N and 14580+N, GCS UDP 14550+N and 18570+N. Never 0.
+    Under xdist only first..first+9, split between the workers: two instances 10, 30 or 40 apart
+    share a port (instance N's 14550+N is instance N+10's API port 14540+N+10)."""
+    for n in _instances(first, last, 10):
         if Path(f"/tmp/px4_lock-{n}").exists():
             continue
         if _ports_free([4560 + n, 14540 + n, 14580 + n, 14550 + n, 18570 + n]):
@@ -65,8 +88,8 @@ def free_px4_instance(first: int = 20, last: int = 60) -> int:
 
 def free_ardupilot_instance(first: int = 20, last: int = 40) -> int:
     """An ArduCopter instance number (`arducopter -I N`) whose ports (TCP 5760..5763 + 10 N and
-    the JSON physics UDP 9002 + 10 N) are free. Never 0."""
-    for n in range(first, last):
+    the JSON physics UDP 9002 + 10 N) are free. Never 0. Under xdist split between the workers."""
+    for n in _instances(first, last, last - first):
         if _ports_free([5760 + 10 * n + i for i in range(4)] + [9002 + 10 * n]):
             return n
     raise RuntimeError(f"no free ArduCopter instance in {first}..{last - 1}")
