@@ -1,19 +1,28 @@
 """How the suite shares out under pytest-xdist (`tools/test.sh` runs it with `-n 4 --dist
-loadgroup`; tests/README.md). Outside xdist these marks change nothing.
+loadgroup`; tests/README.md). Outside xdist none of this changes anything.
 
-Groups (each runs on one worker, one test at a time, beside the other workers):
-- "realtime": tests whose assertions hold only if their processes keep up with the wall clock
-  (real PX4 / ArduCopter flights at the speed-ups tuned for this 2-core machine, MAVSDK's 2 s
-  connect, the pilot's real-time flight and lockstep resend count, the flood's and the PINGs'
-  bounds, the MAVSDK-PX4 parity health check): never two of them at once.
-- "cpu": the longest CPU-bound tests, with no clock in their assertions (numba compiles from an
-  empty cache, the package install and its first evaluation, the Ray cluster's training runs,
-  the SB3 baselines, ARS on the linear-quadratic problem, the CLI's train-eval-plot round):
-  never two at once, so one of the two cores stays for the realtime test.
+- "realtime" (an xdist group: one worker, one test at a time): tests whose assertions hold only
+  if their processes keep up with the wall clock (real PX4 / ArduCopter flights at the speed-ups
+  tuned for this 2-core machine, MAVSDK's 2 s connect, the pilot's real-time flight and its
+  lockstep resend count, the flood's and the PINGs' bounds, the MAVSDK-PX4 parity health check).
+- "cpu-heavy" (no group): the longest CPU-bound tests, with no clock in their assertions (numba
+  compiles from an empty cache, the package install and its first evaluation, the Ray cluster's
+  training runs, the SB3 baselines, ARS on the linear-quadratic problem, the CLI's
+  train-eval-plot round). A file lock shared by the workers keeps the two apart: a cpu-heavy
+  test never runs beside a realtime one (several cpu-heavy ones may run together), so the
+  realtime test has the machine but for the light tests. The realtime test waits at a gate that
+  also stops new cpu-heavy tests, so it is not starved.
 - any other module with a module-scoped fixture: its own group, so the fixture is built once.
 """
 
 from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -29,7 +38,7 @@ REALTIME = (
     "tests/autopilot/test_link_emulation.py::test_sim_with_link_loss_and_delay_measured_by_a_client",
     "tests/pilot/test_fly.py::",
 )
-CPU = (
+CPU_HEAVY = (
     "tests/sim/test_kernel_cache.py::",
     "tests/test_install.py::",
     "tests/ars/test_ray.py::",
@@ -52,7 +61,57 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             continue  # a test's own group wins
         if item.nodeid.startswith(REALTIME):
             item.add_marker(pytest.mark.xdist_group("realtime"))
-        elif item.nodeid.startswith(CPU):
-            item.add_marker(pytest.mark.xdist_group("cpu"))
         elif _module_scoped(item):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+
+
+LOCKS_ENV = "ARSQUAD_TEST_LOCKS"  # the folder of the run's lock files, made by xdist's controller
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """xdist's controller (before it starts the workers, who inherit the variable) makes the
+    run's lock folder."""
+    if not hasattr(config, "workerinput") and config.getoption("numprocesses", None):
+        os.environ[LOCKS_ENV] = tempfile.mkdtemp(prefix="arsquad-tests-")
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if not hasattr(config, "workerinput") and os.environ.get(LOCKS_ENV):
+        shutil.rmtree(os.environ.pop(LOCKS_ENV), ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _machine_lock(exclusive: bool):
+    """Under xdist: the run's lock, exclusive (a realtime test) or shared (a cpu-heavy one),
+    taken through a gate so that a waiting exclusive holder stops new shared ones. flock locks
+    go with their process, so a worker that dies holds nothing."""
+    folder = os.environ.get(LOCKS_ENV)
+    if not folder or not os.environ.get("PYTEST_XDIST_WORKER"):
+        yield
+        return
+    with open(Path(folder) / "gate", "a") as gate, open(Path(folder) / "lock", "a") as lock:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        finally:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem):
+    """Set-up, call and teardown of a realtime or cpu-heavy test under the machine lock."""
+    if item.nodeid.startswith(REALTIME):
+        kind = True
+    elif item.nodeid.startswith(CPU_HEAVY):
+        kind = False
+    else:
+        kind = None
+    if kind is None:
+        yield
+        return
+    with _machine_lock(exclusive=kind):
+        yield
