@@ -323,14 +323,15 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 # ---- main -------------------------------------------------------------------------------------
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verbs=None) -> argparse.ArgumentParser:
+    """The whole CLI, or (verbs: a list of VERBS' adders) only those verbs."""
     parser = argparse.ArgumentParser(
         prog="arsquad",
         description="Train linear quadcopter controllers with Augmented Random Search and fly them through MAVLink.",
     )
     parser.add_argument("--version", action="version", version=f"arsquad {__version__}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
-    for add in VERBS:
+    for add in VERBS if verbs is None else verbs:
         add(sub)
     return parser
 
@@ -362,8 +363,16 @@ def _add_sitl(sub) -> None:
 VERBS = [_add_vehicles, _add_rollout, _add_train, _add_eval, _add_plot, _add_sweep, _add_sim, _add_fly, _add_sitl, _add_view]
 
 
+# the verbs cli.py defines itself: `arsquad train ...` builds only its own parser, so that the
+# other verbs' modules (the sweep's process pool, bridge/'s MAVLink parsers) are not imported
+_OWN_VERBS = {"vehicles": _add_vehicles, "rollout": _add_rollout, "train": _add_train, "eval": _add_eval,
+              "plot": _add_plot, "view": _add_view}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    own = _OWN_VERBS.get(argv[0]) if argv else None
+    args = build_parser(None if own is None else [own]).parse_args(argv)
     try:
         return args.func(args)
     except UserError as exc:

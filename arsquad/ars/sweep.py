@@ -32,9 +32,7 @@ import os
 import platform
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -337,6 +335,11 @@ def run_on_pool(workers: int) -> Runner:
     """The local runner: `workers` single-threaded processes of this machine."""
 
     def run(jobs: list[Job], on_row: Callable[[dict], None]) -> None:
+        # imported here, not with the module: `arsquad train` builds the CLI's parser (this
+        # module's add_parser) and needs neither (30-70 ms of imports)
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from multiprocessing import get_context
+
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_single_threaded)
         with _WorkerEnvironment(), pool:
             pending = {pool.submit(run_job, job) for job in jobs}

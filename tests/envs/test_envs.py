@@ -131,6 +131,53 @@ def _assert_native_equals_sync(control, delay_s, **world):
     assert saw_end and saw_crash, "the run must exercise both kinds of episode end and the autoreset"
 
 
+@pytest.mark.parametrize("control, world", [("motors", {}), ("ctbr", ROBUST)])
+def test_single_env_equals_episode_step(control, world):
+    """The single env's compiled step (the vector env's kernel on a batch of one, updating its
+    rows in place) against tasks.episode.step from the same reset, step by step: observation,
+    reward, flags and infos, through an episode's end and on past it, and after a new reset;
+    the observations and infos it returned earlier stay as they were."""
+    from arsquad.envs.spec import to_space
+    from arsquad.tasks import episode
+
+    kwargs = dict(vehicle="x500", control=control, randomize_init=True, runtime_s=0.5,
+                  action_delay_s=(0.0, 0.04), **world)  # fmt: skip
+    env = QuadEnv(task="hover", **kwargs)
+    spec, space = env.spec_, env.observation_space
+    rng = np.random.default_rng(1)
+    kept = []
+    for seed in (3, 4):
+        obs, info = env.reset(seed=seed)
+        eps, ref_obs = episode.reset(spec, np.random.default_rng(seed), 1)
+        np.testing.assert_array_equal(obs, to_space(ref_obs[0], space))
+        ended = 0
+        for t in range(spec.task.max_steps + 3):  # on past the end: the env keeps stepping
+            a = (env.hover_action + rng.normal(0, 0.05, 4)).astype(np.float32)
+            obs, reward, terminated, truncated, info = env.step(a)
+            r = episode.step(spec, eps, a[None].astype(np.float64))
+            eps = r.episodes
+            np.testing.assert_array_equal(obs, to_space(r.obs[0], space))
+            assert reward == r.reward[0] and terminated == r.terminated[0] and truncated == r.truncated[0]
+            ref_info = {k: v[0] for k, v in episode.state_info(spec, eps).items()}
+            ref_info |= {"crashed": r.crashed[0], "out_of_bounds": r.out_of_bounds[0]}
+            if terminated or truncated:
+                ref_info["success"] = r.success[0]
+                ended += 1
+            _compare_infos(info, ref_info)
+            kept.append((obs, obs.copy(), info["position_m"], info["position_m"].copy()))
+        assert ended == 4  # the last step and the three past it
+    for obs, obs_then, pos, pos_then in kept:
+        np.testing.assert_array_equal(obs, obs_then)
+        np.testing.assert_array_equal(pos, pos_then)
+
+
+def test_single_env_rejects_actions_of_the_wrong_size():
+    env = gym.make("arsquad/Hover-v0", vehicle="x500")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="actions must have shape"):
+        env.step(np.zeros(5, dtype=np.float32))
+
+
 def test_info_carries_true_state_in_si_units():
     env = gym.make("arsquad/Hover-v0", vehicle="x500")
     _, info = env.reset(seed=0)
@@ -204,3 +251,41 @@ def test_vehicle_yaml_path_accepted(tmp_path):
     path.write_text(yaml.safe_dump(data))
     env = gym.make("arsquad/Hover-v0", vehicle=str(path))
     assert env.unwrapped.spec_.params.mass_kg == 2.5
+
+
+@pytest.mark.parametrize("imports", ["import arsquad; import gymnasium as gym", "import gymnasium as gym; import arsquad",
+                                     "import arsquad; from gymnasium.envs import registration; import gymnasium as gym"])
+def test_envs_are_registered_whichever_is_imported_first(imports):
+    code = (
+        f"{imports}; env = gym.make('arsquad/Takeoff-v0', vehicle='x500'); "
+        "vec = gym.make_vec('arsquad/Hover-v0', num_envs=2, vectorization_mode='vector_entry_point'); "
+        "print(type(env.unwrapped).__name__, type(vec).__name__, env.unwrapped.spec_.task.name)"
+    )
+    assert _python(code) == ["QuadEnv", "QuadVectorEnv", "takeoff"]
+
+
+def test_importing_arsquad_or_its_cli_loads_no_gymnasium():
+    code = "import sys; import arsquad.cli; arsquad.cli.build_parser(); print('gymnasium' in sys.modules)"
+    assert _python(code) == ["False"]
+
+
+@pytest.mark.parametrize("verb", ["train", "eval"])
+def test_the_train_and_eval_verbs_import_neither_gymnasium_nor_the_other_verbs(verb):
+    code = (
+        "import sys, arsquad.cli as cli\n"
+        "try:\n"
+        f"    cli.main(['{verb}', '--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "heavy = ('gymnasium', 'bridge', 'multiprocessing', 'concurrent.futures.process', 'arsquad.ars.sweep')\n"
+        "print('loaded:', *[m for m in heavy if m in sys.modules])"
+    )
+    out = _python(code)
+    assert out[-1] == "loaded:" and f"arsquad {verb}" in " ".join(out)  # its own help, nothing heavy
+
+
+def _python(code: str) -> list[str]:
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
