@@ -46,8 +46,7 @@ def warm() -> None:
             for keep in (False, True):
                 result, seen = fused.rollout_linear(spec, eps, weights, *lin, np.array([0, 1, 0, 1]), keep)
             fused.state_statistics(seen, result.steps)
-            # evaluations record traces: their trace arrays are strided views, another signature
-            fused.rollout_linear(spec, eps, weights[0], *lin, record=(0, 1))
+            fused.rollout_linear(spec, eps, weights[0], *lin, record=(0, 1))  # an evaluation with traces
             venv = QuadVectorEnv(4, task=task, vehicle=vehicle, control=control)
             venv.reset(seed=0)
             for _ in range(3):

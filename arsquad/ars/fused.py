@@ -185,9 +185,12 @@ def rollout_linear(
     trace_slot[record_idx] = np.arange(len(record_idx))
     horizon = spec.task.max_steps
     tr_state = np.full((len(record_idx), horizon + 1, S.SIZE), np.nan)
-    tr_action = np.full((len(record_idx), horizon + 1, 4), np.nan)  # row t + 1: the action after row t
-    tr_reward = np.full((len(record_idx), horizon + 1), np.nan)
-    shared += (tr_state, tr_action[:, 1:], tr_reward[:, 1:])
+    # the action and reward of step t; in the traces row t + 1 (row 0, the start, has neither).
+    # Contiguous arrays of their own, not views of rows 1.. of the traces' arrays: a strided view
+    # is another signature of the kernel, a second kernel to load for every evaluation
+    tr_step_action = np.full((len(record_idx), horizon, 4), np.nan)
+    tr_step_reward = np.full((len(record_idx), horizon), np.nan)
+    shared += (tr_state, tr_step_action, tr_step_reward)
     rows = (state, past, episodes.delay_steps, mem, params, world, rng, hist, sensed, policy_of, trace_slot, seen, returns, steps, flags, rms, final_err)
     with np.errstate(invalid="ignore", divide="ignore"):
         bad = dynamics.run_in_blocks(_rollout_block, n, PARALLEL_MIN_EPISODES, rows, shared, BLOCKS_PER_THREAD)
@@ -195,9 +198,12 @@ def rollout_linear(
         raise ValueError("actions must be finite (got NaN or inf)")
     dt_s = spec.task.control_dt_s
     traces = {}
+    nan_row = np.full((1, 4), np.nan)
     for j, i in enumerate(record_idx):
         rows_i = steps[i] + 1
-        traces[i] = trace_from_arrays(np.arange(rows_i) * dt_s, tr_state[j, :rows_i], tr_action[j, :rows_i], tr_reward[j, :rows_i])
+        action = np.concatenate([nan_row, tr_step_action[j, : rows_i - 1]])
+        reward = np.concatenate([[np.nan], tr_step_reward[j, : rows_i - 1]])
+        traces[i] = trace_from_arrays(np.arange(rows_i) * dt_s, tr_state[j, :rows_i], action, reward)
     result = RolloutResult(
         returns, steps, flags[:, _F_SUCCESS] > 0.5, flags[:, _F_CRASHED] > 0.5, flags[:, _F_OUT] > 0.5,
         rms, final_err, traces,
