@@ -36,12 +36,11 @@ class _RegisterWhenGymnasiumLoads:
     def find_spec(self, name, path=None, target=None):
         if name != "gymnasium":
             return None
-        import importlib.machinery
-
         sys.meta_path.remove(self)  # once: whatever happens, the hook is gone
-        spec = importlib.machinery.PathFinder.find_spec(name, path)
-        for finder in sys.meta_path if spec is None else ():
-            spec = finder.find_spec(name, path, target) if hasattr(finder, "find_spec") else None
+        spec = None
+        for finder in list(sys.meta_path):  # the other finders, in their order, as import would
+            find_spec = getattr(finder, "find_spec", None)
+            spec = find_spec(name, path, target) if find_spec is not None else None
             if spec is not None:
                 break
         if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
@@ -67,7 +66,7 @@ class _RegisteringLoader:
         _register()
 
 
-if "gymnasium" in sys.modules:
+if sys.modules.get("gymnasium") is not None:
     _register()
 elif not any(isinstance(f, _RegisterWhenGymnasiumLoads) for f in sys.meta_path):
     sys.meta_path.insert(0, _RegisterWhenGymnasiumLoads())

@@ -269,6 +269,15 @@ def test_importing_arsquad_or_its_cli_loads_no_gymnasium():
     assert _python(code) == ["False"]
 
 
+def test_arsquad_imports_where_gymnasium_cannot_be_imported():
+    """A companion computer running only policies: no gymnasium, no registration, no error."""
+    code = (
+        "import sys; sys.modules['gymnasium'] = None; import arsquad; from arsquad.ars import policy; "
+        "print(policy.load(policy.resolve('hover-x500-motors')).weights.shape)"
+    )
+    assert _python(code) == ["(4,", "13)"]
+
+
 @pytest.mark.parametrize("verb", ["train", "eval"])
 def test_the_train_and_eval_verbs_import_neither_gymnasium_nor_the_other_verbs(verb):
     code = (
