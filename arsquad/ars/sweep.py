@@ -335,8 +335,8 @@ def run_on_pool(workers: int) -> Runner:
     """The local runner: `workers` single-threaded processes of this machine."""
 
     def run(jobs: list[Job], on_row: Callable[[dict], None]) -> None:
-        # imported here, not with the module: `arsquad train` builds the CLI's parser (this
-        # module's add_parser) and needs neither (30-70 ms of imports)
+        # imported here, not with the module: the CLI imports this module to build its whole
+        # parser (`arsquad --help`, the MAVLink verbs), and only a sweep needs them (30-70 ms)
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from multiprocessing import get_context
 
