@@ -36,7 +36,11 @@ REALTIME = (
     "tests/autopilot/test_mavsdk.py::",
     "tests/autopilot/test_bad_input.py::test_flood_a_flying_vehicle",
     "tests/autopilot/test_link_emulation.py::test_sim_with_link_loss_and_delay_measured_by_a_client",
-    "tests/pilot/test_fly.py::",
+    # test_fly: no resend on a clean lockstep link, the 4.8-5.2 s real-time flight, the 3 s
+    # detection of a killed vehicle (the lossy lockstep flights and the geofence trip have no clock)
+    "tests/pilot/test_fly.py::test_lockstep_flight_reproduces_the_pure_sim_rollout[lossless]",
+    "tests/pilot/test_fly.py::test_real_time_flight_meets_the_task_criterion_and_lands",
+    "tests/pilot/test_fly.py::test_link_loss_mid_flight_is_detected_within_3_s",
 )
 CPU_HEAVY = (
     "tests/sim/test_kernel_cache.py::",
