@@ -4,6 +4,7 @@
                 [--lockstep] [--control-period 0.02] [--home-lat .. --home-lon .. --home-alt ..]
                 [--start-task hover] [--mode AUTO.LOITER] [--param NAME=VALUE ...] [--duration S]
                 [--link-loss P --link-delay-ms D --link-jitter-ms J --link-seed S] [--signing-key FILE]
+                [--wind-m-s V [--wind-dir-deg D]] [--mass-scale K]
 
 Also `python -m bridge.autopilot.cli ...` (the same options). It prints one line per vehicle once its
 links are open, runs until interrupted (SIGINT, SIGTERM) or for --duration seconds, then prints
@@ -60,6 +61,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-jitter-ms", type=float, default=0.0, metavar="J",
                    help="emulated link: delay uniform in D +- J ms (reorders datagrams only as the jitter makes it)")
     p.add_argument("--link-seed", type=int, default=0, metavar="S", help="seed of the emulated link's draws (default 0)")
+    p.add_argument("--wind-m-s", type=float, default=0.0, metavar="V",
+                   help="the world: a constant horizontal wind of V m/s (0-30, default 0), through the dynamics' "
+                        "body drag and propeller inflow, as training's domain_randomization wind")
+    p.add_argument("--wind-dir-deg", type=float, default=0.0, metavar="D",
+                   help="the compass direction the wind blows from (meteorological: 0 from the north, 90 from "
+                        "the east; default 0)")
+    p.add_argument("--mass-scale", type=float, default=1.0, metavar="K",
+                   help="the world: the vehicle's true mass is K times its file's (0.5-2, default 1); its "
+                        "controllers, PX4's and the policy's, still assume the file's")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: the 32-byte secret as 64 hex characters; sign everything sent, "
                         "accept only correctly signed messages (RADIO_STATUS also unsigned)")
@@ -78,7 +88,7 @@ def build_vehicles(args: argparse.Namespace):
     from bridge import geo
     from bridge.modes import parse_mode_name
     from bridge.autopilot.server import VehicleRunner
-    from bridge.autopilot.vehicle import Vehicle, VehicleConfig
+    from bridge.autopilot.vehicle import Vehicle, VehicleConfig, wind_from
 
     if args.count < 1:
         raise _Usage(f"--count must be >= 1, got {args.count}")
@@ -92,6 +102,10 @@ def build_vehicles(args: argparse.Namespace):
         mode = parse_mode_name(args.mode)
     except ValueError as exc:
         raise _Usage(str(exc)) from None
+    try:
+        wind = wind_from(args.wind_m_s, args.wind_dir_deg)
+    except ValueError as exc:
+        raise _Usage(f"--wind-m-s/--wind-dir-deg: {exc}") from None
     initial = None
     if args.start_task:
         from arsquad.tasks.config import load_task
@@ -128,7 +142,7 @@ def build_vehicles(args: argparse.Namespace):
             config = VehicleConfig(
                 vehicle=vehicle, sysid=args.sysid + i, origin=origin, speed_factor=args.speed,
                 lockstep=args.lockstep, control_period_s=args.control_period, initial_state=initial,
-                hold_until_armed=initial is not None, start_mode=mode,
+                hold_until_armed=initial is not None, start_mode=mode, wind_enu_m_s=wind, mass_scale=args.mass_scale,
             )  # fmt: skip
             v = Vehicle(config)
             for name, value in overrides:
@@ -168,6 +182,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             links = ", ".join(link.endpoint.url for link in r.links)
             emulated = f", {v.link_settings.describe()}" if v.link_settings is not None else ""
             emulated += ", MAVLink 2 signing" if r.signature_check is not None else ""
+            emulated += "" if v.config.nominal_world else f", world: {v.config.describe_world()}"
             print(f"arsquad sim: sysid {v.sysid} {v.config.vehicle.name} on {links} ({clock}, "
                   f"control period {v.control_period_s:g} s{emulated})", flush=True)  # fmt: skip
         server.run(args.duration)

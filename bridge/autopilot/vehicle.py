@@ -39,7 +39,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from arsquad.sim import dynamics, frames
-from arsquad.sim.layout import C, S
+from arsquad.sim.layout import C, P, S
 from arsquad.sim.vehicle import VehicleParams
 from bridge import geo, messages
 from bridge.autopilot import position_control as pc
@@ -75,11 +75,66 @@ class VehicleConfig:
     hold_until_armed: bool = False  # keep initial_state frozen (physics paused) until arming
     start_mode: Mode = Mode.AUTO_LOITER
     unix_start_us: int = 0  # SYSTEM_TIME.time_unix_usec at simulated time 0
+    # the world it flies in (`arsquad sim --wind-m-s --wind-dir-deg --mass-scale`): a constant
+    # wind, ENU m/s (the air's velocity), and the true mass as a multiple of the vehicle file's
+    # (its controllers, PX4's and a policy's, still assume the file's); see world_row
+    wind_enu_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mass_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
             raise ValueError(f"sysid must be in 1..255, got {self.sysid}")
         physics_steps(self.control_period_s, self.vehicle)  # raises if not a multiple
+        wind = np.asarray(self.wind_enu_m_s, dtype=float)
+        if wind.shape != (3,) or not np.all(np.isfinite(wind)) or np.linalg.norm(wind) > MAX_WIND_M_S:
+            raise ValueError(f"the wind must be 3 finite ENU components of at most {MAX_WIND_M_S:g} m/s, got {self.wind_enu_m_s}")
+        if not (np.isfinite(self.mass_scale) and MASS_SCALE_RANGE[0] <= self.mass_scale <= MASS_SCALE_RANGE[1]):
+            raise ValueError(f"--mass-scale must lie in [{MASS_SCALE_RANGE[0]:g}, {MASS_SCALE_RANGE[1]:g}], got {self.mass_scale}")
+        weight_n = self.mass_scale * self.vehicle.mass_kg * self.vehicle.gravity_m_s2
+        if weight_n >= 4 * self.vehicle.max_rotor_thrust_n:
+            raise ValueError(f"--mass-scale {self.mass_scale:g}: {weight_n:.1f} N of weight is more than the rotors' "
+                             f"{4 * self.vehicle.max_rotor_thrust_n:.1f} N of thrust")  # fmt: skip
+
+    @property
+    def nominal_world(self) -> bool:
+        return self.mass_scale == 1.0 and not any(self.wind_enu_m_s)
+
+    def describe_world(self) -> str:
+        """'wind 3 m/s from 90 deg, mass x1.2' (the compass direction the wind blows from)."""
+        parts = []
+        if any(self.wind_enu_m_s):
+            east, north, up = self.wind_enu_m_s
+            from_deg = float(np.degrees(np.arctan2(-east, -north)) % 360)
+            parts.append(f"wind {float(np.linalg.norm(self.wind_enu_m_s)):.3g} m/s from {from_deg:.4g} deg"
+                         + (f" ({up:+g} m/s up)" if up else ""))  # fmt: skip
+        if self.mass_scale != 1.0:
+            parts.append(f"mass x{self.mass_scale:g}")
+        return ", ".join(parts) or "still air, nominal mass"
+
+
+MAX_WIND_M_S = 30.0
+MASS_SCALE_RANGE = (0.5, 2.0)
+
+
+def wind_from(speed_m_s: float, from_deg: float) -> tuple[float, float, float]:
+    """The ENU air velocity of a horizontal wind of speed_m_s blowing from compass direction
+    from_deg (meteorological: 0 from the north, blowing south; 90 from the east)."""
+    if not (np.isfinite(speed_m_s) and 0 <= speed_m_s <= MAX_WIND_M_S):
+        raise ValueError(f"wind speed must lie in [0, {MAX_WIND_M_S:g}] m/s, got {speed_m_s}")
+    if not np.isfinite(from_deg):
+        raise ValueError(f"wind direction must be finite, got {from_deg}")
+    a = np.radians(from_deg)
+    return (float(-speed_m_s * np.sin(a)), float(-speed_m_s * np.cos(a)), 0.0)
+
+
+def world_row(params: VehicleParams, mass_scale: float = 1.0, wind_enu_m_s=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """The dynamics' parameter row of a vehicle in this world, as training builds an episode's
+    (tasks.core.world_from_noise: the mass scaled, P.WIND the air's velocity; tasks.kernels.wind_row):
+    one dynamics, the same numbers."""
+    row = params.kernel_array.copy()
+    row[P.MASS] *= mass_scale
+    row[P.WIND] = wind_enu_m_s
+    return row
 
 
 class Vehicle:
@@ -214,7 +269,8 @@ class Vehicle:
         dt = n_steps * self.physics_dt_s
         if not self.held:
             v_before = self.state[S.VEL].copy()
-            new = dynamics.step(self.state[None], self.command[None], self.vehicle_params, self.level, n_steps=n_steps)
+            new = dynamics.step(self.state[None], self.command[None], self.vehicle_params, self.level, n_steps=n_steps,
+                                param_rows=self.world_rows)  # fmt: skip
             self.state = new[0]
             self.accel_enu_m_s2 = (self.state[S.VEL] - v_before) / dt
         self.battery = step_battery(self.battery_spec, self.battery, electrical_power_w(self.vehicle_params, self.state), dt)
@@ -251,6 +307,9 @@ class Vehicle:
             int(p["BAT1_N_CELLS"]), p["BAT1_CAPACITY"], p["BAT1_V_CHARGED"], p["BAT1_V_EMPTY"], p["BAT1_R_INTERNAL"]
         )
         self.steps_per_control = physics_steps(p["SIM_CTRL_DT"], v)
+        # the world's parameter row (None in the nominal world: the vehicle's own, as before)
+        c = self.config
+        self.world_rows = None if c.nominal_world else world_row(self.vehicle_params, c.mass_scale, c.wind_enu_m_s)[None]
         self._derived_version = p.version
 
     def set_param(self, name: str, value: float) -> None:
@@ -348,6 +407,8 @@ class Vehicle:
         else:
             counts = ", ".join(f"{k} {v}" for k, v in sorted(self.bad_input.items()))
             line = f"sysid {self.sysid}: bad input dropped: {counts}"
+        if not self.config.nominal_world:
+            line += f"; world: {self.config.describe_world()}"
         if self.commander.crash_reported:
             line += "; crashed"
         if self.offboard.repeats:

@@ -72,7 +72,10 @@ def test_sim_verb_registers_on_a_parent_parser():
     [(["--mavlink", "serial:/dev/ttyS0"], "bad MAVLink URL"), (["--vehicle", "nosuch"], "nosuch"),
      (["--param", "NO_SUCH=1"], "unknown parameter"), (["--param", "COM_OBL_RC_ACT=9"], "outside"),
      (["--control-period", "0.015"], "multiple"), (["--count", "0"], "--count"), (["--mode", "SPORT"], "unknown flight mode"),
-     (["--sysid", "255", "--count", "2"], "sysids")],
+     (["--sysid", "255", "--count", "2"], "sysids"),
+     # the world (tests/autopilot/test_world.py)
+     (["--wind-m-s", "-1"], "--wind-m-s"), (["--wind-m-s", "31"], "--wind-m-s"), (["--wind-dir-deg", "nan"], "direction"),
+     (["--mass-scale", "0.2"], "--mass-scale"), (["--mass-scale", "inf"], "--mass-scale"), (["--mass-scale", "1.9"], "thrust")],
 )  # fmt: skip
 def test_sim_cli_usage_errors_exit_2(argv, message):
     p = subprocess.run([PYTHON, "-m", "bridge.autopilot.cli", *argv], cwd=ROOT, capture_output=True, text=True, timeout=60)
