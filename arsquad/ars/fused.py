@@ -96,6 +96,7 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
             if not command_from_action_row(a, 0, level, pe, queue, 0):
                 return e
             kernels.wind_row(ta, world, e, rng, pe)
+            kernels.lose_action_row(ta, e, rng, queue, past)
             kernels.fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
             reward = kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
             kernels.sense_row(ta, obs, 0, hist, world, e, rng, seen, 0)

@@ -159,6 +159,7 @@ def step_block(state, past, delay, mem, params, world, rng, hist, autoreset, ahe
             command_from_action_row(action, e, level, pe, queue, 0)
             decay_up, decay_down = dynamics.lag_decays(pe, dt)
             kernels.wind_row(ta, world, e, rng, pe)
+            kernels.lose_action_row(ta, e, rng, queue, past)
             kernels.fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
             reward[e] = kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
             kernels.sense_row(ta, obs, 0, hist, world, e, rng, seen, 0)

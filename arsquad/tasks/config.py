@@ -167,6 +167,13 @@ class TaskConfig:
     # [0, 0]: none. Errors: min < 0, min > max, max >= runtime_s.
     observation_delay_s: tuple[float, float] = (0.0, 0.0)
     observation_noise: ObservationNoise = field(default_factory=ObservationNoise)
+    # a lossy link, per control step (each draw from the episode's generator): with probability
+    # action_loss the step's command is lost and the vehicle keeps the last one it received (the
+    # hover command before the first); with probability observation_loss the step's observation
+    # is lost and the policy's sensor keeps the previous one it received (observation noise, if
+    # any, is still drawn afresh). Both in [0, 0.9]; 0 (the default): no loss, no draws.
+    action_loss: float = 0.0
+    observation_loss: float = 0.0
     domain_randomization: DomainRandomization = field(default_factory=DomainRandomization)
     # success: hover, RMS position error over the second half of the episode at most this
     hover_rms_error_m: float = 0.10
@@ -200,6 +207,9 @@ class TaskConfig:
         check(lo_s >= 0, "observation_delay_s", f"must be >= 0 s (got min {lo_s})")
         check(lo_s <= hi_s, "observation_delay_s", f"min {lo_s} s must be <= max {hi_s} s")
         check(hi_s < self.runtime_s, "observation_delay_s", f"max {hi_s} s must be below runtime_s {self.runtime_s} s")
+        for key in ("action_loss", "observation_loss"):
+            v = getattr(self, key)
+            check(math.isfinite(v) and 0 <= v <= 0.9, key, f"must lie in [0, 0.9], got {v}")
         check(self.hover_rms_error_m > 0, "hover_rms_error_m", "must be > 0")
         check(self.takeoff_window_s > 0, "takeoff_window_s", "must be > 0")
         if self.name == "takeoff":
@@ -251,9 +261,10 @@ class TaskConfig:
 
     @property
     def randomizes_world(self) -> bool:
-        """Whether a reset draws observation latency, noise or domain randomisation (the
+        """Whether a reset draws observation latency, noise, loss or domain randomisation (the
         draws come after those of the start and the action delay, which stay as they were)."""
-        return self.observation_delay_s[1] > 0 or self.observation_noise.any or self.domain_randomization.any
+        return (self.observation_delay_s[1] > 0 or self.observation_noise.any or self.domain_randomization.any
+                or self.action_loss > 0 or self.observation_loss > 0)  # fmt: skip
 
     @functools.cached_property
     def max_observation_delay_steps(self) -> int:

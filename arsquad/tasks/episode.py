@@ -70,9 +70,10 @@ class EpisodeSpec:
 
     @property
     def command_queue_size(self) -> int:
-        """Past commands an episode keeps: enough for the longest delay (0 without delay)."""
+        """Past commands an episode keeps: enough for the longest delay (0 without delay; 1 if
+        only for action loss: the last command received holds)."""
         d = self.max_delay_steps
-        return 0 if d == 0 else d // self.physics_steps_per_control + 1
+        return (1 if self.task.action_loss > 0 else 0) if d == 0 else d // self.physics_steps_per_control + 1
 
 
 @dataclass(frozen=True)

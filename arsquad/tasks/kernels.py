@@ -53,7 +53,9 @@ class T:
     GUST_PHI = 32  # the gust's decay per control step, exp(-control period / gust_tau_s)
     GUST_KICK = 33  # its innovation std per control step, gust_std sqrt(1 - phi^2), m/s
     GUST_STD = 34  # its stationary std, m/s (0: no gusts, no draws)
-    SIZE = 35
+    ACTION_LOSS = 35  # probability a step's command is lost (the last one received holds)
+    OBS_LOSS = 36  # probability a step's observation is lost (the previous one received holds)
+    SIZE = 37
 
 
 class W:
@@ -110,6 +112,7 @@ def task_array(task: TaskConfig) -> np.ndarray:
     dr = task.domain_randomization
     phi = math.exp(-task.control_dt_s / dr.gust_tau_s)
     a[T.GUST_PHI], a[T.GUST_KICK], a[T.GUST_STD] = phi, dr.gust_std_m_s * math.sqrt(1.0 - phi * phi), dr.gust_std_m_s
+    a[T.ACTION_LOSS], a[T.OBS_LOSS] = task.action_loss, task.observation_loss
     return a
 
 
@@ -140,6 +143,7 @@ _T_OBS_NOISE = T.OBS_NOISE
 _T_GUST_PHI = T.GUST_PHI
 _T_GUST_KICK = T.GUST_KICK
 _T_GUST_STD = T.GUST_STD
+_T_ACTION_LOSS, _T_OBS_LOSS = T.ACTION_LOSS, T.OBS_LOSS
 _W_WIND_MEAN0, _W_GUST0, _W_OBS_DELAY = W.WIND_MEAN0, W.GUST0, W.OBS_DELAY
 _P_WIND0 = P.WIND0
 _M_CROSSED = M.CROSSED
@@ -272,12 +276,15 @@ def wind_row(ta, world, e, rng, pe):
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def sense_row(ta, obs, o, hist, world, e, rng, out, oo):
     """What the policy sees: the true observation obs[o] enters episode e's history hist[e]
-    (newest first), and out[oo] = the one of the episode's observation delay ago, plus noise."""
+    (newest first; a lost one, with probability T.OBS_LOSS, enters as the previous one again),
+    and out[oo] = the one of the episode's observation delay ago, plus noise."""
     for j in range(hist.shape[1] - 1, 0, -1):
         for c in range(13):
             hist[e, j, c] = hist[e, j - 1, c]
-    for c in range(13):
-        hist[e, 0, c] = obs[o, c]
+    # lost: hist[e, 0] (the shift leaves it) keeps the previous observation the sensor received
+    if not (ta[_T_OBS_LOSS] > 0.0 and uniform_row(rng, e) < ta[_T_OBS_LOSS]):
+        for c in range(13):
+            hist[e, 0, c] = obs[o, c]
     d = int(world[e, _W_OBS_DELAY])
     for c in range(13):
         out[oo, c] = hist[e, d, c]
@@ -384,6 +391,16 @@ def fly_row(st, e, queue, past, delay, level, p, dt, k, decay_up, decay_down, w)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
+def lose_action_row(ta, e, rng, queue, past):
+    """A lossy link (T.ACTION_LOSS > 0; past has room for one command, EpisodeSpec's
+    command_queue_size): with that probability this step's command queue[0] is lost and the
+    vehicle keeps the last one it received, past[e, 0]. Called before fly_row."""
+    if ta[_T_ACTION_LOSS] > 0.0 and past.shape[1] > 0 and uniform_row(rng, e) < ta[_T_ACTION_LOSS]:
+        for c in range(4):
+            queue[0, c] = past[e, 0, c]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def task_step_row(ta, st, e, mem, obs, o, flags):
     """After the physics of a control step: termination, reward, memory, truncation, success,
     the next observation into obs[o]. Returns the reward; flags (F_SIZE,) as 0.0/1.0."""
@@ -418,6 +435,7 @@ def control_step(state, past, delay, mem, params, world, rng, hist, action, obs,
             continue
         decay_up, decay_down = dynamics.lag_decays(pe, dt)
         wind_row(ta, world, e, rng, pe)
+        lose_action_row(ta, e, rng, queue, past)
         fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
         reward[e] = task_step_row(ta, state, e, mem, obs, e, fl)
         sense_row(ta, obs, e, hist, world, e, rng, sensed, e)

@@ -11,7 +11,7 @@ from arsquad.ars.policy import inverse_std, linear_actions
 from arsquad.sim import control as ctl
 from arsquad.sim import dynamics
 from arsquad.sim.vehicle import load_vehicle
-from arsquad.tasks import core, episode
+from arsquad.tasks import core, episode, kernels
 from arsquad.tasks.config import load_task
 from arsquad.sim.layout import P
 from arsquad.tasks.core import O, W
@@ -24,6 +24,7 @@ def _plain_loop(spec, state, delays, weights, policy_of, offset, mean, inv_std, 
     gusts, no observation noise): each episode's own parameter row with its constant wind, and
     the policy acting on the observation of its observation delay ago."""
     k = spec.physics_steps_per_control
+    task = spec.task
     hover = ctl.action_to_command(spec.hover_action[None], spec.params, spec.control)
     out = {key: [] for key in ("returns", "steps", "success", "crashed", "out", "rms", "final")}
     seen = {}  # control step -> observations acted on, in batch order
@@ -36,16 +37,28 @@ def _plain_loop(spec, state, delays, weights, policy_of, offset, mean, inv_std, 
             rows = world.params[e : e + 1].copy()
             rows[:, P.WIND] = world.world[e, W.WIND_MEAN0 : W.WIND_MEAN0 + 3]
             lag = int(world.world[e, W.OBS_DELAY])
+            rng = world.rng[e : e + 1].copy()  # the episode's generator, for the loss draws
         for t in range(spec.task.max_steps):
-            history.append(core.observation(spec.task, s))
+            obs = core.observation(spec.task, s)
+            # a lost observation: the previous one received again (the start's is never lost here:
+            # the reset's own draw already decided it; 2 s tasks do not start in a loss)
+            if t > 0 and task.observation_loss > 0 and lost_obs:
+                obs = history[-1]
+            history.append(obs)
             obs = history[max(t - lag, 0)]
             seen.setdefault(t, []).append(obs[0])
             action = linear_actions(weights[policy_of[e]], offset, mean, inv_std, obs)
-            commands.append(ctl.action_to_command(action, spec.params, spec.control))
+            command = ctl.action_to_command(action, spec.params, spec.control)
+            # a lost command: the vehicle keeps the last one it received (hover before the first)
+            if task.action_loss > 0 and kernels.uniform_row(rng, 0) < task.action_loss:
+                command = commands[-1] if commands else hover
+            commands.append(command)
             for _ in range(k):
                 src = (g - delays[e]) // k
                 s = dynamics.step(s, commands[src] if src >= 0 else hover, spec.params, spec.control, param_rows=rows)
                 g += 1
+            if task.observation_loss > 0:
+                lost_obs = kernels.uniform_row(rng, 0) < task.observation_loss
             crashed, oob = core.termination(spec.task, s)
             failed = crashed | oob
             reward, memory = core.step_reward(spec.task, s, memory, failed)
@@ -163,9 +176,14 @@ ROBUST = {
 }
 
 
-@pytest.mark.parametrize("control", ["motors", "ctbr"])
-def test_fused_rollout_equals_plain_loop_in_a_randomised_world(control):
-    spec, eps, weights, policy_of, offset, mean, inv_std = _case("hover", "x500", control, (0.0, 0.04), n=16, **WORLD)
+# a lossy link (task keys action_loss, observation_loss): the plain loop draws from each
+# episode's generator in the kernels' order (the command's loss, then the observation's)
+LOSSY = {**WORLD, "action_loss": 0.3, "observation_loss": 0.3}
+
+
+@pytest.mark.parametrize("control, world", [("motors", WORLD), ("ctbr", WORLD), ("motors", LOSSY), ("ctbr", LOSSY)])
+def test_fused_rollout_equals_plain_loop_in_a_randomised_world(control, world):
+    spec, eps, weights, policy_of, offset, mean, inv_std = _case("hover", "x500", control, (0.0, 0.04), n=16, **world)
     assert len(set(eps.world.world[:, W.OBS_DELAY])) > 1 and len(set(eps.world.params[:, P.MASS])) == 16
     got, seen = fused.rollout_linear(spec, eps, weights, offset, mean, inv_std, policy_of, keep_observations=True)
     want, acc = _plain_loop(spec, eps.state, eps.delay_steps, weights, policy_of, offset, mean, inv_std, eps.world)
@@ -180,12 +198,13 @@ def test_fused_rollout_equals_plain_loop_in_a_randomised_world(control):
     assert not np.array_equal(nominal.returns, got.returns)
 
 
-@pytest.mark.parametrize("control", ["motors", "ctbr"])
-def test_fused_rollout_equals_step_by_step_with_noise_and_gusts(control):
+@pytest.mark.parametrize("control, world", [("motors", ROBUST), ("ctbr", ROBUST),
+                                            ("motors", {**ROBUST, "action_loss": 0.2, "observation_loss": 0.2})])
+def test_fused_rollout_equals_step_by_step_with_noise_and_gusts(control, world):
     """(tests/envs: the vector env equals single envs, which step through tasks.episode.step.)"""
     from arsquad.tasks import rollout
 
-    spec, eps, weights, policy_of, offset, mean, inv_std = _case("hover", "x500", control, (0.0, 0.04), n=12, **ROBUST)
+    spec, eps, weights, policy_of, offset, mean, inv_std = _case("hover", "x500", control, (0.0, 0.04), n=12, **world)
     record = tuple(range(12))
     got, seen = fused.rollout_linear(spec, eps, weights, offset, mean, inv_std, policy_of, keep_observations=True,
                                      record=record)  # fmt: skip

@@ -83,11 +83,12 @@ ROBUST = dict(
 )  # fmt: skip
 
 
-@pytest.mark.parametrize("control", ["motors", "ctbr"])
-def test_vector_env_equals_sync_vector_env_in_a_randomised_world(control):
+@pytest.mark.parametrize("control, world", [("motors", ROBUST), ("ctbr", ROBUST),
+                                            ("motors", {**ROBUST, "action_loss": 0.2, "observation_loss": 0.2})])
+def test_vector_env_equals_sync_vector_env_in_a_randomised_world(control, world):
     """The same through autoresets with the world randomised: each new episode draws its own
-    vehicle, wind and delays, and the noise and gusts follow the episode's own generator."""
-    _assert_native_equals_sync(control, (0.0, 0.04), **ROBUST)
+    vehicle, wind and delays, and the noise, gusts and link losses follow the episode's own generator."""
+    _assert_native_equals_sync(control, (0.0, 0.04), **world)
 
 
 def test_vector_env_equals_sync_in_a_randomised_world_when_starts_run_out_on_two_threads(monkeypatch):
