@@ -8,7 +8,7 @@ reason) and anything else.
 
     .venv/bin/python tools/bench_links.py [--policies hover-x500-ctbr hover-x500-motors]
         [--flights 10] [--loss 0.1] [--delay-ms 20] [--jitter-ms 10] [--seed 0] [--duration 10]
-        [--max-tilt 60] [--json results.json]
+        [--max-tilt 60] [--wind-m-s 0 --wind-dir-deg 0 --mass-scale 1] [--json results.json]
 
 Each flight takes about 30-45 s of wall time (arming, the climb to 10 m, the flight, landing).
 Figures taken while other work runs on the machine are noisy (the pilot, the vehicle and the
@@ -46,11 +46,12 @@ def classify(summary: dict | None, sim_output: str, error: str) -> str:
 
 
 def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: int, duration_s: float,
-             max_tilt_deg: float = 60.0) -> dict:  # fmt: skip
-    """One flight; its summary (None if the pilot stopped before flying), class and error."""
+             max_tilt_deg: float = 60.0, sim_args: tuple[str, ...] = ()) -> dict:  # fmt: skip
+    """One flight; its summary (None if the pilot stopped before flying), class and error.
+    sim_args: more `arsquad sim` options (the world: --wind-m-s, --mass-scale; --lockstep)."""
     port = free_udp_port()
     link = ("--link-loss", str(loss), "--link-delay-ms", str(delay_ms), "--link-jitter-ms", str(jitter_ms),
-            "--link-seed", str(seed))  # fmt: skip
+            "--link-seed", str(seed), *sim_args)  # fmt: skip
     t0 = time.monotonic()
     with sim_process(port, *link) as sim:
         p = subprocess.run([sys.executable, "-m", "arsquad.cli", "fly", policy, "--connect", f"udpin://127.0.0.1:{port}",
@@ -61,7 +62,7 @@ def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: 
     summary = json.loads(lines[-1]) if lines else None
     error = "" if summary else (p.stderr.strip().splitlines() or [f"exit {p.returncode}"])[-1]
     counts = re.search(r"sent (\d+) dropped, (\d+) delayed; received (\d+) dropped, (\d+) delayed", sim_output)
-    return {"policy": policy, "seed": seed, "class": classify(summary, sim_output, error), "summary": summary,
+    return {"policy": policy, "seed": seed, "sim_args": list(sim_args), "class": classify(summary, sim_output, error), "summary": summary,
             "error": error, "wall_s": time.monotonic() - t0, "pilot_log": p.stderr.splitlines()[-40:],
             "link_counts": list(map(int, counts.groups())) if counts else None}  # fmt: skip
 
@@ -76,16 +77,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="link seed of the first flight (then +1 per flight)")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds under the policy per flight")
     ap.add_argument("--max-tilt", type=float, default=60.0, help="the pilot's tilt trip (deg), as `arsquad fly --max-tilt`")
+    ap.add_argument("--wind-m-s", type=float, default=0.0, help="the vehicle's world: `arsquad sim --wind-m-s`")
+    ap.add_argument("--wind-dir-deg", type=float, default=0.0, help="where the wind blows from (compass deg)")
+    ap.add_argument("--mass-scale", type=float, default=1.0, help="the vehicle's true mass / its file's")
     ap.add_argument("--json", metavar="FILE", help="write every flight's record")
     args = ap.parse_args(argv)
+    world = ("--wind-m-s", str(args.wind_m_s), "--wind-dir-deg", str(args.wind_dir_deg), "--mass-scale", str(args.mass_scale))
     print(f"link: loss {args.loss:g} each way, delay {args.delay_ms:g} +- {args.jitter_ms:g} ms (uniform), "
           f"real time, {args.duration:g} s flights, tilt trip {args.max_tilt:g} deg, "
-          f"seeds {args.seed}..{args.seed + args.flights - 1}")  # fmt: skip
+          f"seeds {args.seed}..{args.seed + args.flights - 1}; world: wind {args.wind_m_s:g} m/s from "
+          f"{args.wind_dir_deg:g} deg, mass x{args.mass_scale:g}")  # fmt: skip
     print(f"{'policy':<20} {'seed':>4} {'RMS m':>7} {'steps':>5} {'class':<9} end")
     records = []
     for policy in args.policies:
         for i in range(args.flights):
-            r = fly_once(policy, args.loss, args.delay_ms, args.jitter_ms, args.seed + i, args.duration, args.max_tilt)
+            r = fly_once(policy, args.loss, args.delay_ms, args.jitter_ms, args.seed + i, args.duration, args.max_tilt, world)
             records.append(r)
             s = r["summary"] or {}
             rms = s.get("rms_position_error_m", float("nan"))
