@@ -258,8 +258,9 @@ class RayBackend:
         try:
             return ray.get(refs, timeout=timeout_s)
         except ray.exceptions.GetTimeoutError:
-            for ref in refs:
-                ray.cancel(ref, force=True)
+            # the refs are actor tasks, which Ray cannot force-cancel: stop the workers instead
+            # (their CPUs go back to the cluster; this backend is done either way)
+            self.close()
             raise RayError(f"{what}: no result within {timeout_s:g} s (cluster busy, or too few CPUs?)") from None
         except ray.exceptions.RayActorError as exc:
             raise RayError(f"{what}: a worker failed and was not replaced ({_first_line(exc)})") from None

@@ -154,6 +154,23 @@ def test_a_worker_killed_mid_iteration_is_replaced_and_the_iteration_gives_the_s
     np.testing.assert_allclose(stat.m2, want_stat.m2, rtol=1e-12)
 
 
+def test_workers_that_do_not_start_in_time_are_a_clear_error_and_give_their_cpus_back(cluster, monkeypatch):
+    """A warm-up past its timeout (here 1 us: the actors cannot even start) is a RayError naming
+    the wait, not Ray's own error about cancelling actor tasks; the workers are stopped, so a
+    backend built after it gets the cluster's CPUs and answers."""
+    cfg = small_config("V1-t")
+    spec, table = build_spec(cfg), NoiseTable(cfg.seed, cfg.ars.noise_table_size)
+    monkeypatch.setattr(rb, "WARMUP_TIMEOUT_S", 1e-6)
+    with pytest.raises(rb.RayError, match=r"starting the workers: no result within 1e-06 s"):
+        rb.RayBackend(spec, cfg.ars, table, CPUS)
+    monkeypatch.setattr(rb, "WARMUP_TIMEOUT_S", 120.0)
+    backend = rb.RayBackend(spec, cfg.ars, table, CPUS)  # would wait out its own timeout on held CPUs
+    try:
+        assert [n for _, n in backend.worker_status()] == [0] * CPUS
+    finally:
+        backend.close()
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
