@@ -14,8 +14,6 @@ class FlyError(UserError):
 
 
 def add_parser(sub) -> None:
-    from bridge.pilot.safety import SafetyLimits  # (its defaults are the options' defaults)
-
     p = sub.add_parser("fly", help="fly a policy file through MAVLink (arsquad sim or PX4 SITL)")
     p.add_argument("policy", help="a policy file (policy.yaml), or a shipped policy by name (hover-x500-ctbr)")
     p.add_argument("--connect", default=None, metavar="URL",
@@ -23,7 +21,7 @@ def add_parser(sub) -> None:
     p.add_argument("--duration", type=float, default=10.0, help="seconds under the policy (default 10)")
     p.add_argument("--on-trip", choices=("hold", "land"), default="hold", help="mode after a safety trip")
     p.add_argument("--no-land", action="store_true", help="stay in hold after the flight instead of landing")
-    p.add_argument("--max-tilt", type=float, default=SafetyLimits.max_tilt_deg, help="tilt limit in degrees (default %(default)g)")
+    p.add_argument("--max-tilt", type=float, default=60.0, help="tilt limit in degrees")
     p.add_argument("--max-speed", type=float, default=15.0, help="speed limit in m/s")
     p.add_argument("--geofence", type=float, default=50.0, help="half-width in m of the horizontal fence box")
     p.add_argument("--heartbeat-wait", type=float, default=10.0, metavar="S",

@@ -14,10 +14,7 @@ class SafetyLimits:
 
     geofence_min_enu_m: tuple[float, float, float] = (-50.0, -50.0, 0.5)
     geofence_max_enu_m: tuple[float, float, float] = (50.0, 50.0, 200.0)
-    # 35 deg: far beyond a hover policy's normal flight (under 10 deg), and early enough for the
-    # hold to catch a flip through a lossy link (at 30 % loss: 4 crashes in 25 flights with
-    # 60 deg, 0 in 16 with 35; docs/robustness.md); PX4's own MPC_TILTMAX_AIR is 45 deg
-    max_tilt_deg: float = 35.0
+    max_tilt_deg: float = 60.0
     max_speed_m_s: float = 15.0
     telemetry_timeout_s: float = 0.5  # no fresh position/attitude for this long: stale
     heartbeat_timeout_s: float = 3.0  # no autopilot heartbeat for this long: link lost

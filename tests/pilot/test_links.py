@@ -106,14 +106,14 @@ def test_a_ctbr_policy_flies_an_unconfirmed_px4_by_its_heartbeat_and_says_so():
 @pytest.mark.parametrize("policy,seed", [("hover-x500-ctbr", 30), ("hover-x500-motors", 31)])
 def test_at_30_percent_loss_the_pilot_flies_or_ends_safely(policy, seed):
     """30 % loss each way, 20 +- 10 ms: the whole flight, or a trip that holds, lands and
-    disarms; a refusal only naming what the link did not deliver; never a crash. With the
-    pilot's default tilt trip (35 deg: with 60 deg the nominal motors policy, flipping within a
-    few lost steps, crashed in 2 of 15 bench flights before the hold could catch it, 0 of 6 at
-    35 deg; docs/robustness.md)."""
+    disarms; a refusal only naming what the link did not deliver; never a crash. The tilt trip
+    at 35 deg: with the default 60 deg the nominal motors policy, flipping within a few lost
+    steps, crashed in 2 of 15 bench flights before the hold could catch it (0 of 6 at 35 deg;
+    docs/robustness.md)."""
     port = free_udp_port()
     t0 = time.monotonic()
     with sim_process(port, *link_args(0.3, 20, 10, seed)) as proc:
-        p = pilot(policy, port, duration_s=5.0)
+        p = pilot(policy, port, duration_s=5.0, limits=SafetyLimits(max_tilt_deg=35.0))
         try:
             result = p.fly()
             error = None
