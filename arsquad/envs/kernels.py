@@ -35,6 +35,21 @@ class I:
     SIZE = 18
 
 
+# tasks.episode.state_info's keys and their columns of the info block (both envs' infos)
+STATE_KEYS = (
+    ("sim_time_s", I.SIM_TIME), ("position_m", I.POS), ("velocity_m_s", I.VEL),
+    ("quaternion_wxyz", I.QUAT), ("body_rates_rad_s", I.RATES), ("rotor_speeds_rad_s", I.ROTORS),
+)  # fmt: skip
+
+
+def shared_args(spec, observation_space) -> tuple:
+    """step_block's arguments after `checked`, the same for every row: an env's episode spec
+    (tasks.episode.EpisodeSpec) and its single observation space (the clip bounds)."""
+    return (spec.control_id, spec.params.physics_dt_s, spec.physics_steps_per_control, spec.task.kernel_array,
+            np.ascontiguousarray(spec.hover_command[0]), np.ascontiguousarray(observation_space.low),
+            np.ascontiguousarray(observation_space.high), spec.task.control_dt_s)  # fmt: skip
+
+
 class B:
     """Columns of the bool flag block (N, B.SIZE): values, then the gymnasium `_key` masks."""
 

@@ -21,8 +21,8 @@ from arsquad.envs import kernels as ek
 from arsquad.envs.spec import action_space, make_spec, observation_space, to_space
 from arsquad.sim.control import ACTION_SIZE
 from arsquad.tasks import episode
+from arsquad.tasks.core import O
 
-_SIM_TIME, _POS, _VEL, _QUAT, _RATES, _ROTORS = ek.I.SIM_TIME, ek.I.POS, ek.I.VEL, ek.I.QUAT, ek.I.RATES, ek.I.ROTORS
 _CRASHED, _OUT, _SUCCESS = ek.B.CRASHED, ek.B.OUT, ek.B.SUCCESS
 
 
@@ -34,10 +34,7 @@ class QuadEnv(gym.Env):
         self.observation_space = observation_space(spec.task)
         self.action_space = action_space()
         self._episodes: episode.Episodes | None = None
-        low, high = self.observation_space.low, self.observation_space.high
-        self._shared = (spec.control_id, spec.params.physics_dt_s, spec.physics_steps_per_control,
-                        spec.task.kernel_array, np.ascontiguousarray(spec.hover_command[0]),
-                        np.ascontiguousarray(low), np.ascontiguousarray(high), spec.task.control_dt_s)  # fmt: skip
+        self._shared = ek.shared_args(spec, self.observation_space)
         self._action = np.zeros((1, ACTION_SIZE))
         self._reward = np.zeros(1)
         self._terminated = np.zeros(1, dtype=bool)
@@ -53,7 +50,8 @@ class QuadEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        self._episodes, obs = e, _ = episode.reset(self.spec_, self.np_random, 1)
+        e, obs = episode.reset(self.spec_, self.np_random, 1)
+        self._episodes = e
         w = e.world
         # step_block's autoreset arguments: cleared before every step (the kernel sets it when an
         # episode ends), so its prepared starts (none) are never read
@@ -74,7 +72,7 @@ class QuadEnv(gym.Env):
         if a.size != ACTION_SIZE:
             raise ValueError(f"actions must have shape (1, {ACTION_SIZE}), got {a.reshape(1, -1).shape}")
         self._action[0] = a.reshape(ACTION_SIZE)
-        obs = np.empty((1, 13), dtype=np.float32)
+        obs = np.empty((1, O.SIZE), dtype=np.float32)
         info = np.empty((1, ek.I.SIZE))
         flags = self._flags
         self._autoreset[0] = False  # a single env steps on past an episode's end (no autoreset)
@@ -92,12 +90,8 @@ class QuadEnv(gym.Env):
 
     @staticmethod
     def _info(row: np.ndarray) -> dict[str, Any]:
-        """The true state under tasks.episode.state_info's keys (views of this step's info row)."""
-        return {
-            "sim_time_s": float(row[_SIM_TIME]),
-            "position_m": row[_POS],
-            "velocity_m_s": row[_VEL],
-            "quaternion_wxyz": row[_QUAT],
-            "body_rates_rad_s": row[_RATES],
-            "rotor_speeds_rad_s": row[_ROTORS],
-        }
+        """The true state under tasks.episode.state_info's keys (views of this step's info row;
+        the time a float)."""
+        info = {key: row[col] for key, col in ek.STATE_KEYS}
+        info["sim_time_s"] = float(info["sim_time_s"])
+        return info

@@ -25,11 +25,6 @@ from arsquad.tasks.kernels import M
 RESETS_AHEAD = 32  # starts an env prepares at once (see QuadVectorEnv._prepare_starts)
 # a step of fewer environments stays on one thread (tools/bench_sim.py --crossover)
 PARALLEL_MIN_ENVS = episode.PARALLEL_MIN_ENVS
-_STATE_KEYS = (
-    ("sim_time_s", ek.I.SIM_TIME), ("position_m", ek.I.POS), ("velocity_m_s", ek.I.VEL),
-    ("quaternion_wxyz", ek.I.QUAT), ("body_rates_rad_s", ek.I.RATES), ("rotor_speeds_rad_s", ek.I.ROTORS),
-)  # fmt: skip
-
 
 class QuadVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -67,10 +62,7 @@ class QuadVectorEnv(VectorEnv):
         self._ahead_hist = np.empty((n, RESETS_AHEAD, spec.task.max_observation_delay_steps + 1, core.O.SIZE))
         self._ahead_pos = np.full(n, RESETS_AHEAD, dtype=np.int64)
         self._hover_cmd = np.ascontiguousarray(spec.hover_command[0])
-        low, high = self.single_observation_space.low, self.single_observation_space.high
-        self._shared = (spec.control_id, spec.params.physics_dt_s,
-                        spec.physics_steps_per_control, spec.task.kernel_array, self._hover_cmd,
-                        np.ascontiguousarray(low), np.ascontiguousarray(high), spec.task.control_dt_s)  # fmt: skip
+        self._shared = ek.shared_args(spec, self.single_observation_space)
 
     @property
     def hover_action(self) -> np.ndarray:
@@ -167,8 +159,8 @@ class QuadVectorEnv(VectorEnv):
     def _state_infos(self, info: np.ndarray) -> dict[str, Any]:
         """The true state under named keys (tasks.episode.state_info's), batched, each with its
         `_key` mask (all True), as SyncVectorEnv merges them."""
-        everyone = np.ones((len(_STATE_KEYS), self.num_envs), dtype=bool)
+        everyone = np.ones((len(ek.STATE_KEYS), self.num_envs), dtype=bool)
         infos: dict[str, Any] = {}
-        for j, (key, col) in enumerate(_STATE_KEYS):
+        for j, (key, col) in enumerate(ek.STATE_KEYS):
             infos[key], infos[f"_{key}"] = info[:, col], everyone[j]
         return infos
