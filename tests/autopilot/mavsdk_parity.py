@@ -30,9 +30,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+for _folder in (Path(__file__).resolve().parents[2], Path(__file__).resolve().parents[1], Path(__file__).resolve().parent):
+    sys.path.insert(0, str(_folder))  # this folder first: its conftest holds free_ports and subprocess_vehicle
 from conftest import free_ports, subprocess_vehicle  # noqa: E402
 from test_mavsdk import connect, first, mavsdk_server  # noqa: E402
 
@@ -41,6 +40,7 @@ from tests.pilot.relay import Relay  # noqa: E402
 
 TAKEOFF_ALT_M = 5.0
 OFFBOARD_S = 3.0  # autopilot (simulated) seconds of offboard position setpoints
+TAIL_S = 1.0  # wall seconds the relay goes on recording after the scenario
 
 
 @dataclass
@@ -69,6 +69,8 @@ class Exchange:
     heartbeat: object = None  # the first HEARTBEAT
     sysids: set = field(default_factory=set)  # (sysid, compid) of the senders
     mavlink1: int = 0  # MAVLink 1 frames from the autopilot
+    frames: int = 0  # frames from the autopilot that reached the relay
+    lost_frames: int = 0  # frames the autopilot numbered that never reached the relay (sequence holes)
     events: list = field(default_factory=list)  # the scenario's own notes
     records: list = field(default_factory=list, repr=False)  # the relay's raw datagrams
 
@@ -80,6 +82,7 @@ def exchange(records: list[tuple[float, str, bytes]]) -> Exchange:
     for p in parsers.values():
         p.robust_parsing = True
     boot_ms = {}  # message type -> (first, last) time_boot_ms, for rates
+    seqs = {}  # sender system -> sequence numbers unwrapped, the last one first
     counts = {}
     armed_seen = False
     for _, direction, data in records:
@@ -87,6 +90,11 @@ def exchange(records: list[tuple[float, str, bytes]]) -> Exchange:
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 continue
+            if direction == "in":
+                ex.frames += 1
+                frame = msg.get_msgbuf()  # the header's own numbers: pymavlink leaves them 0 for an unknown message
+                v2 = frame[0] == 0xFD
+                _note_sequence(seqs.setdefault(frame[5] if v2 else frame[3], []), frame[4] if v2 else frame[2])
             if kind.startswith("UNKNOWN_"):
                 ex.unknown_ids.add(int(kind[8:]))
                 continue
@@ -136,11 +144,22 @@ def exchange(records: list[tuple[float, str, bytes]]) -> Exchange:
                 ex.home = msg
             elif kind == "AUTOPILOT_VERSION":
                 ex.version = msg
+    ex.lost_frames = sum(max(seen) - min(seen) + 1 - len(set(seen)) for seen in seqs.values())
     lo, hi = boot_ms.get("ATTITUDE", (0, 0))
     ex.span_s = (hi - lo) / 1000.0
     if ex.span_s > 0:  # every message counted over the autopilot's own time
         ex.rates_hz = {kind: n / ex.span_s for kind, n in ex.sent.items()}
     return ex
+
+
+def _note_sequence(seen: list[int], seq: int) -> None:
+    """Append a frame's sequence number (0-255), unwrapped to the count nearest the last one:
+    frames from an autopilot's threads may arrive a few places out of order, which is no loss."""
+    if not seen:
+        seen.append(seq)
+        return
+    step = (seq - seen[-1]) % 256
+    seen.append(seen[-1] + (step - 256 if step >= 128 else step))
 
 
 def probe(listen_port: int, timeout_s: float = 20.0) -> dict:
@@ -259,6 +278,7 @@ def fly(listen_port: int, speed: float, timeout_s: float) -> Exchange:
             asyncio.run(asyncio.wait_for(scenario(grpc_port, notes, speed), timeout_s))
         except Exception as exc:  # the exchange so far still says what went wrong
             notes.append(f"FAILED after {notes[-1] if notes else 'nothing'}: {exc!r}")
+        time.sleep(TAIL_S)  # what the autopilot sent as the scenario ended (PX4's "Disarmed by landing" follows the disarm)
         ex = exchange(relay.records)
         ex.events = notes
         ex.records = relay.records
@@ -301,7 +321,7 @@ def arsquad_sim(speed: float):
 
 def describe(ex: Exchange) -> str:
     """The exchange as text, for manual runs."""
-    lines = [f"sysids {sorted(ex.sysids)}, MAVLink 1 frames {ex.mavlink1}"]
+    lines = [f"sysids {sorted(ex.sysids)}, MAVLink 1 frames {ex.mavlink1}, frames {ex.frames}, lost {ex.lost_frames}"]
     lines.append("modes " + " -> ".join(ex.modes))
     lines.append(f"landed {ex.landed}, armed {ex.armed}")
     lines.append(f"acks {ex.acks}")

@@ -112,9 +112,34 @@ def test_heartbeat_flags_per_mode_alike(px4, sim):
 
 
 def test_statustexts_of_the_flight_alike(px4, sim):
-    for ex in (px4, sim):
+    """All six, in order. A text may be missing only where as many of the autopilot's frames
+    never reached the relay (a busy machine's loopback drops datagrams); such loss must be rare."""
+    for name, ex in (("px4", px4), ("sim", sim)):
         flight = [t for t in _texts(ex) if t in FLIGHT_TEXTS]
-        assert flight == FLIGHT_TEXTS, _texts(ex)
+        if ex.lost_frames == 0:
+            assert flight == FLIGHT_TEXTS, (name, _texts(ex), ex.events[-2:])
+            continue
+        assert ex.lost_frames <= 0.01 * ex.frames, (ex.lost_frames, ex.frames)
+        remaining = iter(FLIGHT_TEXTS)
+        assert all(t in remaining for t in flight), _texts(ex)  # in order, a subsequence
+        assert len(FLIGHT_TEXTS) - len(flight) <= ex.lost_frames, (_texts(ex), ex.lost_frames)
+
+
+def test_lost_frames_counted_from_sequence_holes_not_reordering():
+    from mavsdk_parity import exchange
+
+    link = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = []
+    for i in range(600):  # wraps the 0-255 sequence twice
+        frames.append(link.heartbeat_encode(2, 12, 0, 0, 0).pack(link))
+        link.seq = (link.seq + 1) % 256
+    sent = list(range(600))
+    sent[100], sent[102] = sent[102], sent[100]  # reordered: no loss
+    for gone in (7, 300, 301, 302, 555):
+        sent.remove(gone)
+    ex = exchange([(0.0, "in", frames[i]) for i in sent])
+    assert ex.frames == 595 and ex.lost_frames == 5
+    assert exchange([(0.0, "in", f) for f in frames]).lost_frames == 0
 
 
 def test_parameters_health_home_and_version_alike(px4, sim):

@@ -22,6 +22,9 @@ from bridge.link_emulation import FROM_PEER, TO_PEER, LinkEmulator, LinkSettings
 TO_CLIENT, TO_AUTOPILOT = TO_PEER, FROM_PEER  # the emulators' streams, as the autopilot's link sees them
 
 
+RECEIVE_BUFFER_BYTES = 4 << 20  # Linux caps it at net.core.rmem_max (4 MiB here, 208 KiB by default)
+
+
 class Relay:
     """Listens on 127.0.0.1:listen_port (where the autopilot sends) and forwards to
     127.0.0.1:client_port; the client's replies go back to the autopilot's address. `settings`
@@ -43,8 +46,10 @@ class Relay:
 
     def __enter__(self) -> Relay:
         self._outer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the autopilot's side
-        self._outer.bind(("127.0.0.1", self.listen_port))
         self._inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the client's side
+        for sock in (self._outer, self._inner):  # room for seconds of a busy stream while this thread waits for the GIL
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        self._outer.bind(("127.0.0.1", self.listen_port))
         self._inner.bind(("127.0.0.1", 0))
         self._thread = threading.Thread(target=self._run, name="relay", daemon=True)
         self._thread.start()
