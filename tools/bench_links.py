@@ -8,7 +8,7 @@ reason) and anything else.
 
     .venv/bin/python tools/bench_links.py [--policies hover-x500-ctbr hover-x500-motors]
         [--flights 10] [--loss 0.1] [--delay-ms 20] [--jitter-ms 10] [--seed 0] [--duration 10]
-        [--max-tilt 60] [--wind-m-s 0 --wind-dir-deg 0 --mass-scale 1] [--json results.json]
+        [--max-tilt 60] [--tilt-lookahead 0.1] [--wind-m-s 0 --wind-dir-deg 0 --mass-scale 1] [--json results.json]
 
 Each flight takes about 30-45 s of wall time (arming, the climb to 10 m, the flight, landing).
 Figures taken while other work runs on the machine are noisy (the pilot, the vehicle and the
@@ -46,7 +46,7 @@ def classify(summary: dict | None, sim_output: str, error: str) -> str:
 
 
 def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: int, duration_s: float,
-             max_tilt_deg: float = 60.0, sim_args: tuple[str, ...] = ()) -> dict:  # fmt: skip
+             max_tilt_deg: float = 60.0, sim_args: tuple[str, ...] = (), tilt_lookahead_s: float = 0.1) -> dict:  # fmt: skip
     """One flight; its summary (None if the pilot stopped before flying), class and error.
     sim_args: more `arsquad sim` options (the world: --wind-m-s, --mass-scale; --lockstep)."""
     port = free_udp_port()
@@ -55,7 +55,8 @@ def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: 
     t0 = time.monotonic()
     with sim_process(port, *link) as sim:
         p = subprocess.run([sys.executable, "-m", "arsquad.cli", "fly", policy, "--connect", f"udpin://127.0.0.1:{port}",
-                            "--duration", str(duration_s), "--max-tilt", str(max_tilt_deg), "--json"],
+                            "--duration", str(duration_s), "--max-tilt", str(max_tilt_deg),
+                            "--tilt-lookahead", str(tilt_lookahead_s), "--json"],
                            cwd=ROOT, capture_output=True, text=True, timeout=FLY_TIMEOUT_S)  # fmt: skip
     sim_output = sim.stdout.read()
     lines = [line for line in p.stdout.splitlines() if line.startswith("{")]
@@ -77,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="link seed of the first flight (then +1 per flight)")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds under the policy per flight")
     ap.add_argument("--max-tilt", type=float, default=60.0, help="the pilot's tilt trip (deg), as `arsquad fly --max-tilt`")
+    ap.add_argument("--tilt-lookahead", type=float, default=0.1, help="as `arsquad fly --tilt-lookahead` (s)")
     ap.add_argument("--wind-m-s", type=float, default=0.0, help="the vehicle's world: `arsquad sim --wind-m-s`")
     ap.add_argument("--wind-dir-deg", type=float, default=0.0, help="where the wind blows from (compass deg)")
     ap.add_argument("--mass-scale", type=float, default=1.0, help="the vehicle's true mass / its file's")
@@ -84,14 +86,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     world = ("--wind-m-s", str(args.wind_m_s), "--wind-dir-deg", str(args.wind_dir_deg), "--mass-scale", str(args.mass_scale))
     print(f"link: loss {args.loss:g} each way, delay {args.delay_ms:g} +- {args.jitter_ms:g} ms (uniform), "
-          f"real time, {args.duration:g} s flights, tilt trip {args.max_tilt:g} deg, "
+          f"real time, {args.duration:g} s flights, tilt trip {args.max_tilt:g} deg ({args.tilt_lookahead:g} s ahead), "
           f"seeds {args.seed}..{args.seed + args.flights - 1}; world: wind {args.wind_m_s:g} m/s from "
           f"{args.wind_dir_deg:g} deg, mass x{args.mass_scale:g}")  # fmt: skip
     print(f"{'policy':<20} {'seed':>4} {'RMS m':>7} {'steps':>5} {'class':<9} end")
     records = []
     for policy in args.policies:
         for i in range(args.flights):
-            r = fly_once(policy, args.loss, args.delay_ms, args.jitter_ms, args.seed + i, args.duration, args.max_tilt, world)
+            r = fly_once(policy, args.loss, args.delay_ms, args.jitter_ms, args.seed + i, args.duration, args.max_tilt, world,
+                         args.tilt_lookahead)
             records.append(r)
             s = r["summary"] or {}
             rms = s.get("rms_position_error_m", float("nan"))

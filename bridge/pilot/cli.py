@@ -21,7 +21,9 @@ def add_parser(sub) -> None:
     p.add_argument("--duration", type=float, default=10.0, help="seconds under the policy (default 10)")
     p.add_argument("--on-trip", choices=("hold", "land"), default="hold", help="mode after a safety trip")
     p.add_argument("--no-land", action="store_true", help="stay in hold after the flight instead of landing")
-    p.add_argument("--max-tilt", type=float, default=60.0, help="tilt limit in degrees")
+    p.add_argument("--max-tilt", type=float, default=60.0, help="tilt limit in degrees (default 60)")
+    p.add_argument("--tilt-lookahead", type=float, default=0.1, metavar="S",
+                   help="trip where the tilt will cross the limit within S s at its present rate (default 0.1; 0: where it is)")
     p.add_argument("--max-speed", type=float, default=15.0, help="speed limit in m/s")
     p.add_argument("--geofence", type=float, default=50.0, help="half-width in m of the horizontal fence box")
     p.add_argument("--heartbeat-wait", type=float, default=10.0, metavar="S",
@@ -61,11 +63,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
             raise FlyError(str(exc)) from None
     if args.duration <= 0:
         raise FlyError("--duration must be > 0")
+    if args.tilt_lookahead < 0:
+        raise FlyError("--tilt-lookahead must be >= 0 (seconds)")
     spec = policy_spec(policy, vehicle=args.vehicle, duration_s=args.duration)
     fence = args.geofence
     limits = SafetyLimits(
         geofence_min_enu_m=(-fence, -fence, 0.5), geofence_max_enu_m=(fence, fence, spec.task.bounds_max_enu_m[2]),
-        max_tilt_deg=args.max_tilt, max_speed_m_s=args.max_speed, on_trip=args.on_trip,
+        max_tilt_deg=args.max_tilt, tilt_lookahead_s=args.tilt_lookahead, max_speed_m_s=args.max_speed, on_trip=args.on_trip,
     )  # fmt: skip
     config = PilotConfig(connect=args.connect or DEFAULT_CONNECT, duration_s=args.duration, limits=limits,
                          land_after=not args.no_land, yaw=args.yaw, heartbeat_wait_s=args.heartbeat_wait,

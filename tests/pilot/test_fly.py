@@ -104,7 +104,8 @@ def test_geofence_trip_hands_back_to_hold():
     # the target lies outside the fence: the policy flies towards it until the fence trips (the
     # tilt limit is out of the way: a 3 m step is far outside the hover training's starts)
     task = load_task("hover", target_position_enu_m=(3.0, 0.0, 10.0), runtime_s=10.0)
-    limits = SafetyLimits(geofence_min_enu_m=(-1.0, -1.0, 0.5), geofence_max_enu_m=(1.0, 1.0, 50.0), max_tilt_deg=89.0)
+    limits = SafetyLimits(geofence_min_enu_m=(-1.0, -1.0, 0.5), geofence_max_enu_m=(1.0, 1.0, 50.0), max_tilt_deg=89.0,
+                          tilt_lookahead_s=0.0)  # fmt: skip
     port = free_udp_port()
     with sim_process(port, "--lockstep"):
         config = PilotConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=10.0, limits=limits, land_after=False)

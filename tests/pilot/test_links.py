@@ -18,7 +18,6 @@ from arsquad.tasks.config import load_task
 from bridge.pilot.link import PilotError
 from bridge.pilot.pilot import Pilot, PilotConfig
 from bridge.pilot.requests import Retry
-from bridge.pilot.safety import SafetyLimits
 from tests.pilot.px4_side import Px4Side
 from tests.pilot.sim_helpers import ROOT, free_udp_port, sim_process
 
@@ -106,14 +105,14 @@ def test_a_ctbr_policy_flies_an_unconfirmed_px4_by_its_heartbeat_and_says_so():
 @pytest.mark.parametrize("policy,seed", [("hover-x500-ctbr", 30), ("hover-x500-motors", 31)])
 def test_at_30_percent_loss_the_pilot_flies_or_ends_safely(policy, seed):
     """30 % loss each way, 20 +- 10 ms: the whole flight, or a trip that holds, lands and
-    disarms; a refusal only naming what the link did not deliver; never a crash. The tilt trip
-    at 35 deg: with the default 60 deg the nominal motors policy, flipping within a few lost
-    steps, crashed in 2 of 15 bench flights before the hold could catch it (0 of 6 at 35 deg;
+    disarms; a refusal only naming what the link did not deliver; never a crash. The default
+    limits: the nominal motors policy flips at about 500 deg/s here, which the tilt lookahead
+    trips at 15-20 deg (a trip at the 60 deg tilt alone came too late in 2 of 15 bench flights;
     docs/robustness.md)."""
     port = free_udp_port()
     t0 = time.monotonic()
     with sim_process(port, *link_args(0.3, 20, 10, seed)) as proc:
-        p = pilot(policy, port, duration_s=5.0, limits=SafetyLimits(max_tilt_deg=35.0))
+        p = pilot(policy, port, duration_s=5.0)
         try:
             result = p.fly()
             error = None

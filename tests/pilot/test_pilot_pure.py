@@ -12,7 +12,7 @@ from bridge import messages
 from bridge.autopilot import setpoints
 from bridge.pilot.identify import is_arsquad_autopilot, supported_controls
 from bridge.pilot.link import PilotError, pymavlink_url
-from bridge.pilot.safety import SafetyLimits, safety_trip
+from bridge.pilot.safety import SafetyLimits, safety_trip, tilt_and_rate_deg
 from bridge.pilot.setpoint import checked_action, setpoint_message
 from bridge.pilot.telemetry import param_value, state_from_telemetry
 
@@ -116,6 +116,49 @@ def test_safety_limits():
     tilted = dynamics.make_state(1, (0, 0, 10), quaternion_wxyz=frames.quat_from_euler(0.0, np.radians(40), 0.0))
     assert "tilt" in safety_trip(tilted, lim)
     assert "speed" in safety_trip(dynamics.make_state(1, (0, 0, 10), (3, 1, 0)), lim)
+
+
+def _tilt_deg(q):
+    return np.degrees(np.arccos(np.clip(1 - 2 * (q[1] ** 2 + q[2] ** 2), -1, 1)))
+
+
+def test_tilt_rate_is_the_tilts_derivative_under_body_rates():
+    """Against a finite difference: the attitude turned for 1 us by the body rates (q (x)
+    exp(w dt / 2), in the body frame), at random attitudes and rates."""
+    rng = np.random.default_rng(5)
+    dt = 1e-6
+    for _ in range(200):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        w_flu = rng.normal(scale=3.0, size=3)
+        half = 0.5 * dt * w_flu
+        turn = np.array([np.cos(np.linalg.norm(half)), *np.sinc(np.linalg.norm(half) / np.pi) * half])
+        a, b = q, turn
+        q_next = np.array([a[0] * b[0] - a[1:] @ b[1:], *(a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:]))])
+        tilt, rate = tilt_and_rate_deg(q, w_flu)
+        assert tilt == pytest.approx(_tilt_deg(q), abs=1e-9)
+        if 1.0 < tilt < 179.0:
+            assert rate == pytest.approx((_tilt_deg(q_next) - _tilt_deg(q)) / dt, rel=1e-3, abs=1e-2)
+    level = tilt_and_rate_deg(np.array([1.0, 0, 0, 0]), np.array([0.3, -0.4, 2.0]))
+    assert level == (0.0, pytest.approx(np.degrees(0.5)))  # from level, every roll/pitch rate tilts
+
+
+def test_a_tilt_rising_fast_trips_before_the_limit_a_recovering_one_does_not():
+    lim = SafetyLimits(max_tilt_deg=60.0, tilt_lookahead_s=0.1)
+    pitched = frames.quat_from_euler(0.0, np.radians(40), 0.0)  # nose down 40 deg (ENU/FLU: +pitch)
+
+    def state(pitch_rate_rad_s):
+        return dynamics.make_state(1, (0, 0, 10), quaternion_wxyz=pitched, body_rates_flu_rad_s=(0, pitch_rate_rad_s, 0))
+
+    _, rate = tilt_and_rate_deg(pitched, np.array([0.0, 1.0, 0.0]))
+    sign = np.sign(rate)  # the pitch rate's sign that tilts further
+    reason = safety_trip(state(sign * np.radians(300)), lim)  # 40 + 30 deg in 0.1 s
+    assert reason is not None and "rising at 300 deg/s" in reason and "70.0 deg in 0.1 s" in reason
+    assert safety_trip(state(-sign * np.radians(300)), lim) is None  # coming back
+    assert safety_trip(state(sign * np.radians(150)), lim) is None  # 55 deg in 0.1 s: inside
+    assert safety_trip(state(sign * np.radians(300)), SafetyLimits(max_tilt_deg=60.0, tilt_lookahead_s=0.0)) is None
+    steady = dynamics.make_state(1, (0, 0, 10), quaternion_wxyz=frames.quat_from_euler(0.0, np.radians(59), 0.0))
+    assert safety_trip(steady, lim) is None
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 0, 0, 0], [0, 1.5, 0, 0], [0, 0, np.inf, 0], [0, 0, 0]])
