@@ -57,6 +57,8 @@ def test_rollout_motors_off_crashes():
         (["rollout", "--action", "1,2"], "--action"),
         (["rollout", "--duration", "-3"], "runtime_s"),
         (["rollout", "--task", "missing.yaml"], "no such task file"),
+        (["fly", "hover-x500-ctbr", "--tilt-lookahead", "-0.1"], "--tilt-lookahead must be >= 0"),
+        (["fly", "hover-x500-ctbr", "--heartbeat-timeout", "0"], "--heartbeat-timeout must be > 0"),
     ],
 )
 def test_errors_are_one_line_without_traceback(args, needle):

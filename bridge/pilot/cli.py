@@ -24,6 +24,9 @@ def add_parser(sub) -> None:
     p.add_argument("--max-tilt", type=float, default=60.0, help="tilt limit in degrees (default 60)")
     p.add_argument("--tilt-lookahead", type=float, default=0.1, metavar="S",
                    help="trip where the tilt will cross the limit within S s at its present rate (default 0.1; 0: where it is)")
+    p.add_argument("--heartbeat-timeout", type=float, default=3.0, metavar="S",
+                   help="end the policy's control after S s without an autopilot heartbeat (default 3; at 1 Hz, "
+                        "two heartbeats lost in a row make a 3 s gap)")
     p.add_argument("--max-speed", type=float, default=15.0, help="speed limit in m/s")
     p.add_argument("--geofence", type=float, default=50.0, help="half-width in m of the horizontal fence box")
     p.add_argument("--heartbeat-wait", type=float, default=10.0, metavar="S",
@@ -65,11 +68,14 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise FlyError("--duration must be > 0")
     if args.tilt_lookahead < 0:
         raise FlyError("--tilt-lookahead must be >= 0 (seconds)")
+    if args.heartbeat_timeout <= 0:
+        raise FlyError("--heartbeat-timeout must be > 0 (seconds)")
     spec = policy_spec(policy, vehicle=args.vehicle, duration_s=args.duration)
     fence = args.geofence
     limits = SafetyLimits(
         geofence_min_enu_m=(-fence, -fence, 0.5), geofence_max_enu_m=(fence, fence, spec.task.bounds_max_enu_m[2]),
-        max_tilt_deg=args.max_tilt, tilt_lookahead_s=args.tilt_lookahead, max_speed_m_s=args.max_speed, on_trip=args.on_trip,
+        max_tilt_deg=args.max_tilt, tilt_lookahead_s=args.tilt_lookahead, heartbeat_timeout_s=args.heartbeat_timeout,
+        max_speed_m_s=args.max_speed, on_trip=args.on_trip,
     )  # fmt: skip
     config = PilotConfig(connect=args.connect or DEFAULT_CONNECT, duration_s=args.duration, limits=limits,
                          land_after=not args.no_land, yaw=args.yaw, heartbeat_wait_s=args.heartbeat_wait,
