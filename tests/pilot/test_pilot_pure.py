@@ -145,7 +145,7 @@ def test_tilt_rate_is_the_tilts_derivative_under_body_rates():
 
 def test_a_tilt_rising_fast_trips_before_the_limit_a_recovering_one_does_not():
     lim = SafetyLimits(max_tilt_deg=60.0, tilt_lookahead_s=0.1)
-    pitched = frames.quat_from_euler(0.0, np.radians(40), 0.0)  # nose down 40 deg (ENU/FLU: +pitch)
+    pitched = frames.quat_from_euler(0.0, np.radians(40), 0.0)  # pitched 40 deg
 
     def state(pitch_rate_rad_s):
         return dynamics.make_state(1, (0, 0, 10), quaternion_wxyz=pitched, body_rates_flu_rad_s=(0, pitch_rate_rad_s, 0))
