@@ -28,6 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bridge.pilot.safety import SafetyLimits  # noqa: E402
 from tests.pilot.sim_helpers import free_udp_port, sim_process  # noqa: E402
 
 RMS_SUCCESS_M = 0.10
@@ -46,7 +47,8 @@ def classify(summary: dict | None, sim_output: str, error: str) -> str:
 
 
 def fly_once(policy: str, loss: float, delay_ms: float, jitter_ms: float, seed: int, duration_s: float,
-             max_tilt_deg: float = 60.0, sim_args: tuple[str, ...] = (), tilt_lookahead_s: float = 0.1) -> dict:  # fmt: skip
+             max_tilt_deg: float = SafetyLimits.max_tilt_deg, sim_args: tuple[str, ...] = (),
+             tilt_lookahead_s: float = SafetyLimits.tilt_lookahead_s) -> dict:  # fmt: skip
     """One flight; its summary (None if the pilot stopped before flying), class and error.
     sim_args: more `arsquad sim` options (the world: --wind-m-s, --mass-scale; --lockstep)."""
     port = free_udp_port()
@@ -77,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jitter-ms", type=float, default=10.0, help="half-width of the uniform jitter")
     ap.add_argument("--seed", type=int, default=0, help="link seed of the first flight (then +1 per flight)")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds under the policy per flight")
-    ap.add_argument("--max-tilt", type=float, default=60.0, help="the pilot's tilt trip (deg), as `arsquad fly --max-tilt`")
-    ap.add_argument("--tilt-lookahead", type=float, default=0.1, help="as `arsquad fly --tilt-lookahead` (s)")
+    ap.add_argument("--max-tilt", type=float, default=SafetyLimits.max_tilt_deg, help="the pilot's tilt trip (deg), as `arsquad fly --max-tilt`")
+    ap.add_argument("--tilt-lookahead", type=float, default=SafetyLimits.tilt_lookahead_s, help="as `arsquad fly --tilt-lookahead` (s)")
     ap.add_argument("--wind-m-s", type=float, default=0.0, help="the vehicle's world: `arsquad sim --wind-m-s`")
     ap.add_argument("--wind-dir-deg", type=float, default=0.0, help="where the wind blows from (compass deg)")
     ap.add_argument("--mass-scale", type=float, default=1.0, help="the vehicle's true mass / its file's")

@@ -14,6 +14,8 @@ class FlyError(UserError):
 
 
 def add_parser(sub) -> None:
+    from bridge.pilot.safety import SafetyLimits  # (its defaults are the options' defaults)
+
     p = sub.add_parser("fly", help="fly a policy file through MAVLink (arsquad sim or PX4 SITL)")
     p.add_argument("policy", help="a policy file (policy.yaml), or a shipped policy by name (hover-x500-ctbr)")
     p.add_argument("--connect", default=None, metavar="URL",
@@ -21,11 +23,11 @@ def add_parser(sub) -> None:
     p.add_argument("--duration", type=float, default=10.0, help="seconds under the policy (default 10)")
     p.add_argument("--on-trip", choices=("hold", "land"), default="hold", help="mode after a safety trip")
     p.add_argument("--no-land", action="store_true", help="stay in hold after the flight instead of landing")
-    p.add_argument("--max-tilt", type=float, default=60.0, help="tilt limit in degrees (default 60)")
-    p.add_argument("--tilt-lookahead", type=float, default=0.1, metavar="S",
-                   help="trip where the tilt will cross the limit within S s at its present rate (default 0.1; 0: where it is)")
-    p.add_argument("--heartbeat-timeout", type=float, default=3.0, metavar="S",
-                   help="end the policy's control after S s without an autopilot heartbeat (default 3; at 1 Hz, "
+    p.add_argument("--max-tilt", type=float, default=SafetyLimits.max_tilt_deg, help="tilt limit in degrees (default %(default)g)")
+    p.add_argument("--tilt-lookahead", type=float, default=SafetyLimits.tilt_lookahead_s, metavar="S",
+                   help="trip where the tilt will cross the limit within S s at its present rate (default %(default)g; 0: where it is)")
+    p.add_argument("--heartbeat-timeout", type=float, default=SafetyLimits.heartbeat_timeout_s, metavar="S",
+                   help="end the policy's control after S s without an autopilot heartbeat (default %(default)g; at 1 Hz, "
                         "two heartbeats lost in a row make a 3 s gap)")
     p.add_argument("--max-speed", type=float, default=15.0, help="speed limit in m/s")
     p.add_argument("--geofence", type=float, default=50.0, help="half-width in m of the horizontal fence box")

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from arsquad.sim import frames
 from arsquad.sim.layout import S
 
 
@@ -31,9 +32,8 @@ def tilt_and_rate_deg(quat_wxyz: np.ndarray, rates_flu_rad_s: np.ndarray) -> tup
     """The tilt (deg, the body's up axis from the world's) and its rate of change (deg/s,
     positive tilting further), from the body->world quaternion and the body rates. With R the
     rotation, cos(tilt) = R22 and dR22/dt = R20 wy - R21 wx (dR/dt = R [w]x)."""
-    w, x, y, z = (float(v) for v in quat_wxyz)
+    r20, r21, r22 = frames.quat_matrix_rows(*(float(v) for v in quat_wxyz))[2]
     wx, wy = float(rates_flu_rad_s[0]), float(rates_flu_rad_s[1])
-    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
     tilt = math.acos(max(-1.0, min(1.0, r22)))
     sin_tilt = math.sin(tilt)
     if sin_tilt < 1e-6:  # level (or upside down): any roll or pitch rate tilts it
