@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -52,15 +52,51 @@ class Evaluation:
         }
 
 
-def evaluate(spec: EpisodeSpec, policy: Policy, episodes: int, seed: int, record: int = 0) -> Evaluation:
+SCREEN_EPISODES = 20  # a screening evaluation runs its episodes in chunks of this many
+
+
+def failures_allowed(episodes: int, success_target: float) -> int:
+    """The most failed episodes of `episodes` that still reach success_target (the summary's
+    rate, successes / episodes, compared as the trainer compares it)."""
+    return max((f for f in range(episodes + 1) if (episodes - f) / episodes >= success_target), default=-1)
+
+
+def evaluate(spec: EpisodeSpec, policy: Policy, episodes: int, seed: int, record: int = 0,
+             success_target: float | None = None) -> Evaluation:  # fmt: skip
     """Run `episodes` episodes from starts drawn with `seed` (randomised if the task says so) in
-    one fused call; record the first `record` episodes and the best one with the tracer."""
+    one fused call; record the first `record` episodes and the best one with the tracer.
+    With success_target, screen: run them in chunks of SCREEN_EPISODES and stop once more have
+    failed than reaching the target allows. The result then holds the episodes run, each the
+    same as in the whole evaluation, and whether the target is reached is decided exactly as the
+    whole evaluation would decide it."""
     eps, _ = episode.reset(spec, np.random.default_rng(seed), episodes)
     lin = (policy.weights, policy.action_offset, policy.obs_mean, policy.inv_std)
-    result, _ = fused.rollout_linear(spec, eps, *lin, record=range(min(record, episodes)))
+    if success_target is None:
+        result, _ = fused.rollout_linear(spec, eps, *lin, record=range(min(record, episodes)))
+    else:
+        allowed, parts = failures_allowed(episodes, success_target), []
+        for lo in range(0, episodes, SCREEN_EPISODES):
+            hi = min(lo + SCREEN_EPISODES, episodes)
+            part, _ = fused.rollout_linear(spec, eps.take(slice(lo, hi)), *lin, record=range(min(record, hi) - lo))
+            parts.append(part)
+            if sum(int(np.sum(~r.success)) for r in parts) > allowed:
+                break
+        result = concatenate(parts)
     best = int(np.argmax(result.returns))
     if record and best not in result.traces:
         # replay the best episode to record it: the rollout is deterministic given its start
         replay, _ = fused.rollout_linear(spec, eps.take([best]), *lin, record=(0,))
         result.traces[best] = replay.traces[0]
     return Evaluation(result, best)
+
+
+def concatenate(parts: list[RolloutResult]) -> RolloutResult:
+    """The results of consecutive batches as one (trace keys renumbered into the whole)."""
+    if len(parts) == 1:
+        return parts[0]
+    traces, start = {}, 0
+    for r in parts:
+        traces.update({start + i: t for i, t in r.traces.items()})
+        start += len(r.returns)
+    arrays = [np.concatenate([getattr(r, f.name) for r in parts]) for f in fields(RolloutResult) if f.name != "traces"]
+    return RolloutResult(*arrays, traces)

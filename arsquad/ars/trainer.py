@@ -51,7 +51,7 @@ _YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 LOG_COLUMNS = (
     "iteration", "timesteps", "wall_s", "reward_mean", "reward_std", "reward_min", "reward_max",
-    "sigma_r", "eval_return", "eval_success_rate",
+    "sigma_r", "eval_return", "eval_success_rate", "eval_episodes",
 )  # fmt: skip
 
 
@@ -254,9 +254,12 @@ class Trainer:
             "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         }
 
-    def _evaluate(self) -> dict:
+    def _evaluate(self, screen: bool = False) -> dict:
+        """Evaluate the current policy; screen (training until success): stop its episodes early
+        once the target is out of reach (evaluate.evaluate's success_target)."""
         ev = self.cfg.eval
-        result = evaluate.evaluate(self.spec, self.current_policy(), ev.episodes, ev.seed, record=ev.trace_episodes)
+        target = ev.success_target if screen else None
+        result = evaluate.evaluate(self.spec, self.current_policy(), ev.episodes, ev.seed, ev.trace_episodes, target)
         summary = result.summary()
         summary["iteration"] = self.state.iteration
         summary["seed"] = ev.seed
@@ -279,7 +282,7 @@ class Trainer:
         self._record_backend()
         reached = bool(self.last_eval) and self.last_eval.get("success_rate", 0) >= cfg.eval.success_target
         if self.state.iteration == 0 and not self.rows:
-            summary = self._evaluate()
+            summary = self._evaluate(screen=until_success)
             self.rows.append(self._row(None, summary))
         try:
             while self.state.iteration < cfg.ars.iterations and not (until_success and reached):
@@ -289,7 +292,7 @@ class Trainer:
                 summary = None
                 last = self.state.iteration == cfg.ars.iterations
                 if self.state.iteration % cfg.eval.every == 0 or last:
-                    summary = self._evaluate()
+                    summary = self._evaluate(screen=until_success)
                     reached = summary["success_rate"] >= cfg.eval.success_target
                 self.rows.append(self._row(it_log, summary))
                 if progress is not None:
@@ -326,7 +329,8 @@ class Trainer:
                 sigma_r=repr(it_log.sigma_r),
             )  # fmt: skip
         if summary is not None:
-            row.update(eval_return=repr(summary["mean_return"]), eval_success_rate=repr(summary["success_rate"]))
+            row.update(eval_return=repr(summary["mean_return"]), eval_success_rate=repr(summary["success_rate"]),
+                       eval_episodes=str(summary["episodes"]))  # fmt: skip
         return {k: row.get(k, "") for k in LOG_COLUMNS}
 
 
