@@ -79,14 +79,16 @@ _W_K1, _W_K2, _W_K3, _W_K4, _W_TMP = 0, 1, 2, 3, 4  # RK4 stage derivatives, sta
 _W_CMD, _W_HALF, _W_END = 5, 6, 7  # rotor speed commands, lagged speeds at dt/2 and dt (4)
 _W_ALPHA, _W_TORQUE, _W_YAW = 8, 9, 10  # rate controller: angular accel. (3), rotor shares (4)
 _W_ROWS = 11
+_INV_TWO_PI = 1.0 / (2.0 * math.pi)  # rad/s -> rev/s
 _PARALLEL_MIN_BATCH = 512  # below this, handing one control step to threads costs more than it saves
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _derivative(xs, xr, p, ds, dr):
+def _derivative(xs, xr, p, inv_mass, inv_ixx, inv_iyy, inv_izz, ds, dr):
     """Time derivative ds[dr] of the rigid body (the first _NB columns) in the continuous state
     xs[xr]. Rotor speeds are inputs here: the motor lag is integrated exactly by the caller, so
-    they have no derivative. (Rows of 2-D arrays, not views: a view costs more than this.)"""
+    they have no derivative. inv_*: 1 / mass and 1 / the inertias, divided once per call of
+    advance_row, not per stage. (Rows of 2-D arrays, not views: a view costs more than this.)"""
     qw, qx, qy, qz = xs[xr, _S_QUAT0], xs[xr, _S_QUAT0 + 1], xs[xr, _S_QUAT0 + 2], xs[xr, _S_QUAT0 + 3]
     # rotation body (FLU) -> world (ENU), from a unit quaternion
     r00 = 1 - 2 * (qy * qy + qz * qz)
@@ -111,10 +113,10 @@ def _derivative(xs, xr, p, ds, dr):
     advance = p[_P_ADVANCE_RATIO_MODEL] > 0.5
     c0, c1, c2 = p[_P_CT_POLY0], p[_P_CT_POLY0 + 1], p[_P_CT_POLY0 + 2]
     prop_d = p[_P_PROP_D]
+    inv_c0 = 1.0 / c0 if advance else 0.0
     k_yaw = p[_P_K_YAW]
     # every parameter read before the first store into ds (which might alias p for the compiler)
     drag_x, drag_y, drag_z = p[_P_DRAG0], p[_P_DRAG0 + 1], p[_P_DRAG0 + 2]
-    inv_m = 1.0 / p[_P_MASS]
     gravity = p[_P_GRAVITY]
     ixx, iyy, izz = p[_P_INERTIA0], p[_P_INERTIA0 + 1], p[_P_INERTIA0 + 2]
     thrust = 0.0
@@ -134,11 +136,11 @@ def _derivative(xs, xr, p, ds, dr):
             # without inflow J = 0 and C_T is the static c0, so the divisions are skipped
             inflow = vbz + (wx * ry - wy * rx)
             if inflow > 0.0:
-                n_rev_s = w_r / (2 * math.pi)
+                n_rev_s = w_r * _INV_TWO_PI
                 if n_rev_s > 1e-9:
                     j = inflow / (n_rev_s * prop_d)
                     ct = max(c0 + c1 * j + c2 * j * j, 0.0)
-                    t_i *= ct / c0
+                    t_i *= ct * inv_c0
         thrust += t_i
         tau_x += ry * t_i
         tau_y -= rx * t_i
@@ -151,18 +153,18 @@ def _derivative(xs, xr, p, ds, dr):
     ds[dr, _S_POS0] = vx
     ds[dr, _S_POS0 + 1] = vy
     ds[dr, _S_POS0 + 2] = vz
-    ds[dr, _S_VEL0] = (r00 * fbx + r01 * fby + r02 * fbz) * inv_m
-    ds[dr, _S_VEL0 + 1] = (r10 * fbx + r11 * fby + r12 * fbz) * inv_m
-    ds[dr, _S_VEL0 + 2] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_m - gravity
+    ds[dr, _S_VEL0] = (r00 * fbx + r01 * fby + r02 * fbz) * inv_mass
+    ds[dr, _S_VEL0 + 1] = (r10 * fbx + r11 * fby + r12 * fbz) * inv_mass
+    ds[dr, _S_VEL0 + 2] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_mass - gravity
     # quaternion kinematics: q_dot = 0.5 q (x) (0, w_body)
     ds[dr, _S_QUAT0] = -0.5 * (qx * wx + qy * wy + qz * wz)
     ds[dr, _S_QUAT0 + 1] = 0.5 * (qw * wx + qy * wz - qz * wy)
     ds[dr, _S_QUAT0 + 2] = 0.5 * (qw * wy - qx * wz + qz * wx)
     ds[dr, _S_QUAT0 + 3] = 0.5 * (qw * wz + qx * wy - qy * wx)
     # Euler's equations: J w_dot = tau - w x (J w)
-    ds[dr, _S_RATES0] = (tau_x - (wy * izz * wz - wz * iyy * wy)) / ixx
-    ds[dr, _S_RATES0 + 1] = (tau_y - (wz * ixx * wx - wx * izz * wz)) / iyy
-    ds[dr, _S_RATES0 + 2] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) / izz
+    ds[dr, _S_RATES0] = (tau_x - (wy * izz * wz - wz * iyy * wy)) * inv_ixx
+    ds[dr, _S_RATES0 + 1] = (tau_y - (wz * ixx * wx - wx * izz * wz)) * inv_iyy
+    ds[dr, _S_RATES0 + 2] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) * inv_izz
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -257,6 +259,9 @@ def advance_row(st, e, cmds, c, level, p, dt, n_steps, decay_up, decay_down, w):
     thread. The compiled form every fused loop calls (tasks.kernels, ars.fused): there is no
     other copy of the physics. Rows are addressed by index, never sliced into views: at two
     physics steps per call, a view's reference counting would cost more than the physics."""
+    # constant over the call: the divisions of every RK4 stage become multiplications
+    inv_mass = 1.0 / p[_P_MASS]
+    inv_ixx, inv_iyy, inv_izz = 1.0 / p[_P_INERTIA0], 1.0 / p[_P_INERTIA0 + 1], 1.0 / p[_P_INERTIA0 + 2]
     for _ in range(n_steps):
         if st[e, _S_CRASHED] > 0.5:
             for i in range(4):
@@ -281,29 +286,30 @@ def advance_row(st, e, cmds, c, level, p, dt, n_steps, decay_up, decay_down, w):
             w[_W_END, i] = w_cmd + (w0 - w_cmd) * decay_half * decay_half
         # RK4 over the rigid body (the first _NB columns), the rotor speeds of each stage taken
         # from the exact lag
-        _derivative(st, e, p, w, _W_K1)
+        _derivative(st, e, p, inv_mass, inv_ixx, inv_iyy, inv_izz, w, _W_K1)
         for j in range(_NB):
             w[_W_TMP, j] = st[e, j] + 0.5 * dt * w[_W_K1, j]
         for i in range(4):
             w[_W_TMP, _S_ROTORS0 + i] = w[_W_HALF, i]
-        _derivative(w, _W_TMP, p, w, _W_K2)
+        _derivative(w, _W_TMP, p, inv_mass, inv_ixx, inv_iyy, inv_izz, w, _W_K2)
         for j in range(_NB):
             w[_W_TMP, j] = st[e, j] + 0.5 * dt * w[_W_K2, j]
         for i in range(4):
             w[_W_TMP, _S_ROTORS0 + i] = w[_W_HALF, i]
-        _derivative(w, _W_TMP, p, w, _W_K3)
+        _derivative(w, _W_TMP, p, inv_mass, inv_ixx, inv_iyy, inv_izz, w, _W_K3)
         for j in range(_NB):
             w[_W_TMP, j] = st[e, j] + dt * w[_W_K3, j]
         for i in range(4):
             w[_W_TMP, _S_ROTORS0 + i] = w[_W_END, i]
-        _derivative(w, _W_TMP, p, w, _W_K4)
+        _derivative(w, _W_TMP, p, inv_mass, inv_ixx, inv_iyy, inv_izz, w, _W_K4)
         for j in range(_NB):
             st[e, j] += dt / 6.0 * (w[_W_K1, j] + 2 * w[_W_K2, j] + 2 * w[_W_K3, j] + w[_W_K4, j])
         for i in range(4):
             st[e, _S_ROTORS0 + i] = w[_W_END, i]
         norm = math.sqrt(st[e, 6] * st[e, 6] + st[e, 7] * st[e, 7] + st[e, 8] * st[e, 8] + st[e, 9] * st[e, 9])
+        inv_norm = 1.0 / norm
         for j in range(_S_QUAT0, _S_QUAT0 + 4):
-            st[e, j] /= norm
+            st[e, j] *= inv_norm
         _ground_contact(st, e, p)
 
 
