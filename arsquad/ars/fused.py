@@ -3,7 +3,8 @@
 Per episode and control step, inside the compiled loop: the observation, the linear policy
 a = clip(offset + M diag(1/std) (obs - mean), -1, 1) (policy.act's arithmetic, term by term in
 the same order, so the actions are bit for bit those of `act`), the action -> command map, the
-physics through the action delay (sim.dynamics.advance_row), and the task's termination, reward,
+physics through the action delay (sim.dynamics.advance_lanes: dynamics.LANES episodes side by
+side, a lane taking the next episode when its own ends), and the task's termination, reward,
 memory and success (tasks.kernels): no Python per step. ARS training (backend.LocalBackend) and
 evaluation (evaluate.evaluate) run through here; the results equal the step-by-step path
 (tasks.rollout over tasks.episode.step) exactly.
@@ -22,7 +23,7 @@ import numpy as np
 from arsquad.ars.normalizer import StatAccumulator
 from arsquad.sim import dynamics
 from arsquad.sim.control import command_from_action_row
-from arsquad.sim.layout import S
+from arsquad.sim.layout import P, S
 from arsquad.tasks import kernels
 from arsquad.tasks.core import O
 from arsquad.tasks.episode import EpisodeSpec, Episodes
@@ -34,6 +35,8 @@ _F_CRASHED, _F_OUT, _F_TRUNCATED, _F_SUCCESS, _F_SIZE = (
 )  # fmt: skip
 _M_STEP, _M_SQ_SUM, _M_SQ_COUNT = kernels.M.STEP, kernels.M.SQ_ERROR_SUM, kernels.M.SQ_ERROR_COUNT
 _T_MAX_STEPS = kernels.T.MAX_STEPS
+_LANES = dynamics.LANES
+_P_WIND0 = P.WIND0
 _OBS = O.SIZE
 # a fused rollout of fewer episodes stays on one thread. An x500 episode of 250 control steps
 # costs about 0.15 ms, handing a block to a thread about 0.05 ms, so two threads should pay from a
@@ -54,67 +57,100 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
     then what all rows share. Each episode flies its own vehicle parameters params[e] (with the
     wind of its world[e]); its policy acts on what it senses (sensed[e] first, then through
     tasks.kernels.sense_row). An episode with trace_slot[e] = j >= 0 writes its states (from the
-    start), actions and rewards into tr_*[j]. Returns -1, or the first row whose action was not
+    start), actions and rewards into tr_*[j]. dynamics.LANES episodes fly side by side, and a
+    lane whose episode ended takes the next one. Returns -1, or a row whose action was not
     finite."""
-    w = dynamics.new_work()
+    lw = kernels.new_lanes(past)
     queue = kernels.new_queue(past)
     pe = kernels.new_params_row(params)
-    obs = np.empty((1, _OBS))
-    seen = np.empty((1, _OBS))
+    obs = np.empty((_LANES, _OBS))
+    seen = np.empty((_LANES, _OBS))
+    acts = np.empty((_LANES, 4))
     z = np.empty(_OBS)
-    a = np.empty((1, 4))
     fl = np.zeros(_F_SIZE)
+    lane_e = np.full(_LANES, -1, dtype=np.int64)  # the episode each lane flies (-1: none)
+    lane_total = np.zeros(_LANES)
+    lane_t = np.zeros(_LANES, dtype=np.int64)  # its control steps so far
     max_steps = int(ta[_T_MAX_STEPS])
     keep_obs = record.shape[1] > 0
     n_obs = weights.shape[2]
-    for e in range(state.shape[0]):
-        pol = policy_of[e]
-        slot = trace_slot[e]
-        for c in range(pe.size):
-            pe[c] = params[e, c]
-        decay_up, decay_down = dynamics.lag_decays(pe, dt)
-        if slot >= 0:
-            for c in range(state.shape[1]):
-                tr_state[slot, 0, c] = state[e, c]
-        kernels.observe_row(ta, state, e, obs, 0)
-        for j in range(n_obs):
-            seen[0, j] = sensed[e, j]
-        total = 0.0
-        for t in range(max_steps):
+    next_e = 0
+    while True:
+        # a lane whose episode ended takes the next one: the lanes stay full until the last starts
+        n = 0
+        for lane in range(_LANES):
+            if lane_e[lane] < 0 and next_e < state.shape[0]:
+                e = next_e
+                next_e += 1
+                lane_e[lane] = e
+                lane_total[lane] = 0.0
+                lane_t[lane] = 0
+                for c in range(pe.size):
+                    pe[c] = params[e, c]
+                dynamics.load_params_lane(lw, lane, pe, dt)
+                if trace_slot[e] >= 0:
+                    for c in range(state.shape[1]):
+                        tr_state[trace_slot[e], 0, c] = state[e, c]
+                kernels.observe_row(ta, state, e, obs, lane)
+                for j in range(n_obs):
+                    seen[lane, j] = sensed[e, j]
+            if lane_e[lane] >= 0:
+                n = lane + 1
+        if n == 0:
+            break
+        for lane in range(n):
+            e = lane_e[lane]
+            if e < 0:
+                continue  # an idle lane below a busy one: stepped with the rest, its results unused
+            t = lane_t[lane]
             if keep_obs:
                 for j in range(n_obs):
-                    record[e, t, j] = seen[0, j]
+                    record[e, t, j] = seen[lane, j]
             # the policy, in policy.linear_actions' order of operations
+            pol = policy_of[e]
             for j in range(n_obs):
-                z[j] = (seen[0, j] - mean[j]) * inv_std[j]
+                z[j] = (seen[lane, j] - mean[j]) * inv_std[j]
             for i in range(4):
                 acc = weights[pol, i, 0] * z[0]
                 for j in range(1, n_obs):
                     acc = acc + weights[pol, i, j] * z[j]
                 v = offset[i] + acc
-                a[0, i] = min(max(v, -1.0), 1.0) if math.isfinite(v) else v
-            if not command_from_action_row(a, 0, level, pe, queue, 0):
+                acts[lane, i] = min(max(v, -1.0), 1.0) if math.isfinite(v) else v
+            for c in range(pe.size):
+                pe[c] = params[e, c]
+            if not command_from_action_row(acts, lane, level, pe, queue, 0):
                 return e
             kernels.wind_row(ta, world, e, rng, pe)
+            for a in range(3):
+                lw.p[(_P_WIND0 + a) * _LANES + lane] = pe[_P_WIND0 + a]
             kernels.lose_action_row(ta, e, rng, queue, past)
-            kernels.fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
-            reward = kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
-            kernels.sense_row(ta, obs, 0, hist, world, e, rng, seen, 0)
-            total += reward
+            kernels.board_lane(lw, lane, state, e, queue, past, delay[e])
+        kernels.fly_lanes(lw, n, past.shape[1], level, dt, k)
+        for lane in range(n):
+            e = lane_e[lane]
+            if e < 0:
+                continue
+            dynamics.store_state_lane(lw, lane, state, e)
+            reward = kernels.task_step_row(ta, state, e, mem, obs, lane, fl)
+            kernels.sense_row(ta, obs, lane, hist, world, e, rng, seen, lane)
+            lane_total[lane] += reward
+            t = lane_t[lane]
+            lane_t[lane] = t + 1
+            slot = trace_slot[e]
             if slot >= 0:
                 for c in range(state.shape[1]):
                     tr_state[slot, t + 1, c] = state[e, c]
                 for i in range(4):
-                    tr_action[slot, t, i] = a[0, i]
+                    tr_action[slot, t, i] = acts[lane, i]
                 tr_reward[slot, t] = reward
-            if fl[_F_CRASHED] > 0.5 or fl[_F_OUT] > 0.5 or fl[_F_TRUNCATED] > 0.5:
-                break
-        returns[e] = total
-        steps[e] = int(mem[e, _M_STEP])
-        for c in range(_F_SIZE):
-            flags[e, c] = fl[c]
-        rms[e] = math.sqrt(mem[e, _M_SQ_SUM] / mem[e, _M_SQ_COUNT])
-        final_err[e] = math.sqrt(obs[0, 0] * obs[0, 0] + obs[0, 1] * obs[0, 1] + obs[0, 2] * obs[0, 2])
+            if fl[_F_CRASHED] > 0.5 or fl[_F_OUT] > 0.5 or fl[_F_TRUNCATED] > 0.5 or t + 1 >= max_steps:
+                returns[e] = lane_total[lane]
+                steps[e] = int(mem[e, _M_STEP])
+                for c in range(_F_SIZE):
+                    flags[e, c] = fl[c]
+                rms[e] = math.sqrt(mem[e, _M_SQ_SUM] / mem[e, _M_SQ_COUNT])
+                final_err[e] = math.sqrt(obs[lane, 0] * obs[lane, 0] + obs[lane, 1] * obs[lane, 1] + obs[lane, 2] * obs[lane, 2])
+                lane_e[lane] = -1
     return -1
 
 

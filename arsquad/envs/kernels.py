@@ -131,66 +131,80 @@ def step_block(state, past, delay, mem, params, world, rng, hist, autoreset, ahe
         code = check_step(action, autoreset, ahead_pos, ahead_state.shape[1])
         if code != 0:
             return code
-    w = dynamics.new_work()
+    lw = kernels.new_lanes(past)
     queue = kernels.new_queue(past)
     obs = np.empty((1, _OBS))
     seen = np.empty((1, _OBS))
     pe = kernels.new_params_row(params)
     fl = np.zeros(_F_SIZE)
+    rows = np.empty(dynamics.LANES, dtype=np.int64)
     counts = 0
-    for e in range(n):
-        if autoreset[e]:
-            # NEXT_STEP autoreset: the env starts over, ignoring this step's action, with reward 0
-            # and no termination; its info holds the reset's keys only
-            j = ahead_pos[e]
-            ahead_pos[e] = j + 1
-            for c in range(_NC_STATE):
-                state[e, c] = ahead_state[e, j, c]
-            for c in range(mem.shape[1]):
-                mem[e, c] = ahead_mem[e, j, c]
-            delay[e] = ahead_delay[e, j]
-            for c in range(params.shape[1]):
-                params[e, c] = ahead_params[e, j, c]
-            for c in range(world.shape[1]):
-                world[e, c] = ahead_world[e, j, c]
-            rng[e] = ahead_rng[e, j]
-            for q in range(hist.shape[1]):
+    e = 0
+    while e < n:
+        # up to LANES envs that step into the lanes; the autoreset ones on the way start over
+        m = 0
+        while m < dynamics.LANES and e < n:
+            if autoreset[e]:
+                # NEXT_STEP autoreset: the env starts over, ignoring this step's action, with reward
+                # 0 and no termination; its info holds the reset's keys only
+                j = ahead_pos[e]
+                ahead_pos[e] = j + 1
+                for c in range(_NC_STATE):
+                    state[e, c] = ahead_state[e, j, c]
+                for c in range(mem.shape[1]):
+                    mem[e, c] = ahead_mem[e, j, c]
+                delay[e] = ahead_delay[e, j]
+                for c in range(params.shape[1]):
+                    params[e, c] = ahead_params[e, j, c]
+                for c in range(world.shape[1]):
+                    world[e, c] = ahead_world[e, j, c]
+                rng[e] = ahead_rng[e, j]
+                for q in range(hist.shape[1]):
+                    for c in range(_OBS):
+                        hist[e, q, c] = ahead_hist[e, j, q, c]
+                for q in range(past.shape[1]):
+                    for c in range(4):
+                        past[e, q, c] = hover_cmd[c]
                 for c in range(_OBS):
-                    hist[e, q, c] = ahead_hist[e, j, q, c]
-            for q in range(past.shape[1]):
-                for c in range(4):
-                    past[e, q, c] = hover_cmd[c]
-            for c in range(_OBS):
-                seen[0, c] = ahead_obs[e, j, c]
-            reward[e] = 0.0
-            terminated[e] = False
-            truncated[e] = False
-            for c in range(_B_SIZE):
-                flags[e, c] = False
-            autoreset[e] = False
-        else:
-            for c in range(pe.size):
-                pe[c] = params[e, c]
-            command_from_action_row(action, e, level, pe, queue, 0)
-            decay_up, decay_down = dynamics.lag_decays(pe, dt)
-            kernels.wind_row(ta, world, e, rng, pe)
-            kernels.lose_action_row(ta, e, rng, queue, past)
-            kernels.fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
-            reward[e] = kernels.task_step_row(ta, state, e, mem, obs, 0, fl)
-            kernels.sense_row(ta, obs, 0, hist, world, e, rng, seen, 0)
+                    seen[0, c] = ahead_obs[e, j, c]
+                reward[e] = 0.0
+                terminated[e] = False
+                truncated[e] = False
+                for c in range(_B_SIZE):
+                    flags[e, c] = False
+                autoreset[e] = False
+                clip_row_to_float32(seen, 0, low, high, obs32, e)
+                info_row(state, e, mem, control_dt, info)
+            else:
+                for c in range(pe.size):
+                    pe[c] = params[e, c]
+                command_from_action_row(action, e, level, pe, queue, 0)
+                kernels.wind_row(ta, world, e, rng, pe)
+                kernels.lose_action_row(ta, e, rng, queue, past)
+                kernels.board_lane(lw, m, state, e, queue, past, delay[e])
+                dynamics.load_params_lane(lw, m, pe, dt)
+                rows[m] = e
+                m += 1
+            e += 1
+        kernels.fly_lanes(lw, m, past.shape[1], level, dt, k)
+        for lane in range(m):
+            r = rows[lane]
+            dynamics.store_state_lane(lw, lane, state, r)
+            reward[r] = kernels.task_step_row(ta, state, r, mem, obs, 0, fl)
+            kernels.sense_row(ta, obs, 0, hist, world, r, rng, seen, 0)
             crashed, out = fl[_F_CRASHED] > 0.5, fl[_F_OUT] > 0.5
             ended = crashed or out or fl[_F_TRUNCATED] > 0.5
-            terminated[e] = crashed or out
-            truncated[e] = fl[_F_TRUNCATED] > 0.5
-            flags[e, _B_CRASHED] = crashed
-            flags[e, _B_OUT] = out
-            flags[e, _B_SUCCESS] = ended and fl[_F_SUCCESS] > 0.5
-            flags[e, _B_STEPPED] = True
-            flags[e, _B_ENDED] = ended
-            autoreset[e] = ended
+            terminated[r] = crashed or out
+            truncated[r] = fl[_F_TRUNCATED] > 0.5
+            flags[r, _B_CRASHED] = crashed
+            flags[r, _B_OUT] = out
+            flags[r, _B_SUCCESS] = ended and fl[_F_SUCCESS] > 0.5
+            flags[r, _B_STEPPED] = True
+            flags[r, _B_ENDED] = ended
+            autoreset[r] = ended
             counts += 1 + (ENDED if ended else 0)
-        clip_row_to_float32(seen, 0, low, high, obs32, e)
-        info_row(state, e, mem, control_dt, info)
+            clip_row_to_float32(seen, 0, low, high, obs32, r)
+            info_row(state, r, mem, control_dt, info)
     return counts
 
 

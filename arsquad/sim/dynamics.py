@@ -1,8 +1,9 @@
 """The quadrotor dynamics, written once: a pure function (state, command, params, dt) -> state.
 
 Batched over a leading environment axis. Every user (the gymnasium envs, ARS rollouts, the
-MAVLink vehicle) calls `step`. Inside, a compiled kernel (numba) runs per environment and per
-physics step:
+MAVLink vehicle) calls `step` or its compiled form `advance_lanes`, which runs dynamics.LANES
+environments side by side (structure of arrays, so the compiler vectorises across them: AVX2
+here), each physics step:
   1. `ctbr` only: the PX4-style rate PID and mixer turn (collective thrust, body rates) into rotor
      speed commands; `motors`: the commands map linearly to rotor speed setpoints.
   2. First-order motor lag (separate rise and fall constants), integrated exactly for the
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import namedtuple
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
@@ -74,116 +76,154 @@ _S_VEL = S.VEL
 _S_VEL0 = S.VEL0
 _NC = S.N_CONTINUOUS
 _NB = S.ROTORS0  # the rigid body: position, velocity, quaternion, body rates (what RK4 advances)
-# rows of advance_row's work array (new_work)
-_W_K1, _W_K2, _W_K3, _W_K4, _W_TMP = 0, 1, 2, 3, 4  # RK4 stage derivatives, stage state (_NC)
-_W_CMD, _W_HALF, _W_END = 5, 6, 7  # rotor speed commands, lagged speeds at dt/2 and dt (4)
-_W_ALPHA, _W_TORQUE, _W_YAW = 8, 9, 10  # rate controller: angular accel. (3), rotor shares (4)
-_W_ROWS = 11
 _INV_TWO_PI = 1.0 / (2.0 * math.pi)  # rad/s -> rev/s
 _PARALLEL_MIN_BATCH = 512  # below this, handing one control step to threads costs more than it saves
+_P_SIZE = P.SIZE
+
+# ---- lanes: LANES environments side by side, so that the compiler vectorises across them -------
+# The kernel works on Lanes (new_lanes): float64 arrays in structure-of-arrays form, LANES columns
+# per row, element row * LANES + l being row `row` of lane l. Separate arrays, not one: the
+# compiler vectorises a loop over lanes that reads and writes several of them, and did not when
+# all were rows of one array (its dependence analysis gives up).
+LANES = 8
+_LN = LANES
+Lanes = namedtuple("Lanes", [
+    "st",  # (S.SIZE) the state
+    "cmd",  # (4) the command held over this physics step
+    "p",  # (P.SIZE) the vehicle parameters (kernel_array layout, the wind included)
+    "decay",  # (2) the motor lag's decays over half a physics step, rise and fall (lag_decays)
+    "inv",  # (4) 1 / mass, 1 / Ixx, 1 / Iyy, 1 / Izz
+    "k1", "k2", "k3", "k4", "tmp",  # (_NC) RK4 stage derivatives and stage state
+    "wcmd", "half", "end",  # (4) rotor speed commands, lagged speeds at dt/2 and dt
+    "alpha", "torque", "yaw",  # (3, 4, 4) the rate controller's angular accelerations and rotor shares
+    "delay",  # (1) the action delay, physics steps (tasks.kernels.fly_lanes)
+    "queue",  # (4 per command) the commands the delay reaches, this step's first (tasks.kernels.board_lane)
+])  # fmt: skip
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _derivative(xs, xr, p, inv_mass, inv_ixx, inv_iyy, inv_izz, ds, dr):
-    """Time derivative ds[dr] of the rigid body (the first _NB columns) in the continuous state
-    xs[xr]. Rotor speeds are inputs here: the motor lag is integrated exactly by the caller, so
-    they have no derivative. inv_*: 1 / mass and 1 / the inertias, divided once per call of
-    advance_row, not per stage. (Rows of 2-D arrays, not views: a view costs more than this.)"""
-    qw, qx, qy, qz = xs[xr, _S_QUAT0], xs[xr, _S_QUAT0 + 1], xs[xr, _S_QUAT0 + 2], xs[xr, _S_QUAT0 + 3]
-    # rotation body (FLU) -> world (ENU), from a unit quaternion
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r01 = 2 * (qx * qy - qw * qz)
-    r02 = 2 * (qx * qz + qw * qy)
-    r10 = 2 * (qx * qy + qw * qz)
-    r11 = 1 - 2 * (qx * qx + qz * qz)
-    r12 = 2 * (qy * qz - qw * qx)
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
-    vx, vy, vz = xs[xr, _S_VEL0], xs[xr, _S_VEL0 + 1], xs[xr, _S_VEL0 + 2]
-    # airspeed (velocity relative to the wind, ENU) in the body frame: R^T (v - wind); drag and
-    # the propeller's inflow see the air, not the ground
-    ax, ay, az = vx - p[_P_WIND0], vy - p[_P_WIND0 + 1], vz - p[_P_WIND0 + 2]
-    vbx = r00 * ax + r10 * ay + r20 * az
-    vby = r01 * ax + r11 * ay + r21 * az
-    vbz = r02 * ax + r12 * ay + r22 * az
-    wx, wy, wz = xs[xr, _S_RATES0], xs[xr, _S_RATES0 + 1], xs[xr, _S_RATES0 + 2]
-
-    k_thrust = p[_P_K_THRUST] * p[_P_THRUST_SCALE]  # the true rotors (the mixer assumes K_THRUST)
-    advance = p[_P_ADVANCE_RATIO_MODEL] > 0.5
-    c0, c1, c2 = p[_P_CT_POLY0], p[_P_CT_POLY0 + 1], p[_P_CT_POLY0 + 2]
-    prop_d = p[_P_PROP_D]
-    inv_c0 = 1.0 / c0 if advance else 0.0
-    k_yaw = p[_P_K_YAW]
-    # every parameter read before the first store into ds (which might alias p for the compiler)
-    drag_x, drag_y, drag_z = p[_P_DRAG0], p[_P_DRAG0 + 1], p[_P_DRAG0 + 2]
-    gravity = p[_P_GRAVITY]
-    ixx, iyy, izz = p[_P_INERTIA0], p[_P_INERTIA0 + 1], p[_P_INERTIA0 + 2]
-    thrust = 0.0
-    tau_x = 0.0
-    tau_y = 0.0
-    tau_z = 0.0
-    for i in range(4):
-        w_r = xs[xr, _S_ROTORS0 + i]
-        if w_r < 0.0:
-            w_r = 0.0
-        rx = p[_P_ROTOR_X0 + i]
-        ry = p[_P_ROTOR_Y0 + i]
-        t_i = k_thrust * w_r * w_r
-        if advance:
-            # Udacity propeller: C_T falls with the advance ratio J = V / (n D), V the axial
-            # inflow through this rotor (body z velocity plus the rotation's share at the hub);
-            # without inflow J = 0 and C_T is the static c0, so the divisions are skipped
-            inflow = vbz + (wx * ry - wy * rx)
-            if inflow > 0.0:
+def _derivative_lanes(L, xs, ds, n, advance):
+    """Time derivative ds (the rigid body's _NB rows) of lanes 0 .. n - 1 of L in the continuous
+    state xs (L.st, or the stage state L.tmp). Rotor
+    speeds are inputs here: the motor lag is integrated exactly by the caller, so they have no
+    derivative. advance: some lane flies the advance-ratio propeller (each lane still follows
+    its own parameter)."""
+    for l in range(n):
+        qw = xs[_S_QUAT0 * _LN + l]
+        qx = xs[(_S_QUAT0 + 1) * _LN + l]
+        qy = xs[(_S_QUAT0 + 2) * _LN + l]
+        qz = xs[(_S_QUAT0 + 3) * _LN + l]
+        # rotation body (FLU) -> world (ENU), from a unit quaternion
+        r00 = 1 - 2 * (qy * qy + qz * qz)
+        r01 = 2 * (qx * qy - qw * qz)
+        r02 = 2 * (qx * qz + qw * qy)
+        r10 = 2 * (qx * qy + qw * qz)
+        r11 = 1 - 2 * (qx * qx + qz * qz)
+        r12 = 2 * (qy * qz - qw * qx)
+        r20 = 2 * (qx * qz - qw * qy)
+        r21 = 2 * (qy * qz + qw * qx)
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+        vx = xs[_S_VEL0 * _LN + l]
+        vy = xs[(_S_VEL0 + 1) * _LN + l]
+        vz = xs[(_S_VEL0 + 2) * _LN + l]
+        # airspeed (velocity relative to the wind, ENU) in the body frame: R^T (v - wind); drag and
+        # the propeller's inflow see the air, not the ground
+        ax = vx - L.p[_P_WIND0 * _LN + l]
+        ay = vy - L.p[(_P_WIND0 + 1) * _LN + l]
+        az = vz - L.p[(_P_WIND0 + 2) * _LN + l]
+        vbx = r00 * ax + r10 * ay + r20 * az
+        vby = r01 * ax + r11 * ay + r21 * az
+        vbz = r02 * ax + r12 * ay + r22 * az
+        wx = xs[_S_RATES0 * _LN + l]
+        wy = xs[(_S_RATES0 + 1) * _LN + l]
+        wz = xs[(_S_RATES0 + 2) * _LN + l]
+        # the true rotors (the mixer assumes K_THRUST)
+        k_thrust = L.p[_P_K_THRUST * _LN + l] * L.p[_P_THRUST_SCALE * _LN + l]
+        k_yaw = L.p[_P_K_YAW * _LN + l]
+        thrust = 0.0
+        tau_x = 0.0
+        tau_y = 0.0
+        tau_z = 0.0
+        for i in range(4):
+            w_r = xs[(_S_ROTORS0 + i) * _LN + l]
+            if w_r < 0.0:
+                w_r = 0.0
+            rx = L.p[(_P_ROTOR_X0 + i) * _LN + l]
+            ry = L.p[(_P_ROTOR_Y0 + i) * _LN + l]
+            t_i = k_thrust * w_r * w_r
+            if advance:
+                # Udacity propeller: C_T falls with the advance ratio J = V / (n D), V the axial
+                # inflow through this rotor (body z velocity plus the rotation's share at the hub);
+                # without inflow J = 0 and C_T is the static c0 (the ratio is computed and dropped)
+                c0 = L.p[_P_CT_POLY0 * _LN + l]
+                c1 = L.p[(_P_CT_POLY0 + 1) * _LN + l]
+                c2 = L.p[(_P_CT_POLY0 + 2) * _LN + l]
+                inflow = vbz + (wx * ry - wy * rx)
                 n_rev_s = w_r * _INV_TWO_PI
-                if n_rev_s > 1e-9:
-                    j = inflow / (n_rev_s * prop_d)
-                    ct = max(c0 + c1 * j + c2 * j * j, 0.0)
-                    t_i *= ct * inv_c0
-        thrust += t_i
-        tau_x += ry * t_i
-        tau_y -= rx * t_i
-        tau_z -= p[_P_ROTOR_SPIN0 + i] * k_yaw * t_i  # a CCW rotor drags the body clockwise
-
-    # body forces: rotor thrust along body z, quadratic drag per body axis
-    fbx = -drag_x * abs(vbx) * vbx
-    fby = -drag_y * abs(vby) * vby
-    fbz = thrust - drag_z * abs(vbz) * vbz
-    ds[dr, _S_POS0] = vx
-    ds[dr, _S_POS0 + 1] = vy
-    ds[dr, _S_POS0 + 2] = vz
-    ds[dr, _S_VEL0] = (r00 * fbx + r01 * fby + r02 * fbz) * inv_mass
-    ds[dr, _S_VEL0 + 1] = (r10 * fbx + r11 * fby + r12 * fbz) * inv_mass
-    ds[dr, _S_VEL0 + 2] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_mass - gravity
-    # quaternion kinematics: q_dot = 0.5 q (x) (0, w_body)
-    ds[dr, _S_QUAT0] = -0.5 * (qx * wx + qy * wy + qz * wz)
-    ds[dr, _S_QUAT0 + 1] = 0.5 * (qw * wx + qy * wz - qz * wy)
-    ds[dr, _S_QUAT0 + 2] = 0.5 * (qw * wy - qx * wz + qz * wx)
-    ds[dr, _S_QUAT0 + 3] = 0.5 * (qw * wz + qx * wy - qy * wx)
-    # Euler's equations: J w_dot = tau - w x (J w)
-    ds[dr, _S_RATES0] = (tau_x - (wy * izz * wz - wz * iyy * wy)) * inv_ixx
-    ds[dr, _S_RATES0 + 1] = (tau_y - (wz * ixx * wx - wx * izz * wz)) * inv_iyy
-    ds[dr, _S_RATES0 + 2] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) * inv_izz
+                j = inflow / (n_rev_s * L.p[_P_PROP_D * _LN + l])
+                ct = max(c0 + c1 * j + c2 * j * j, 0.0)
+                scaled = t_i * (ct * (1.0 / c0))
+                on = L.p[_P_ADVANCE_RATIO_MODEL * _LN + l] > 0.5 and inflow > 0.0 and n_rev_s > 1e-9
+                t_i = scaled if on else t_i
+            thrust += t_i
+            tau_x += ry * t_i
+            tau_y -= rx * t_i
+            tau_z -= L.p[(_P_ROTOR_SPIN0 + i) * _LN + l] * k_yaw * t_i  # a CCW rotor drags the body clockwise
+        # body forces: rotor thrust along body z, quadratic drag per body axis
+        fbx = -L.p[_P_DRAG0 * _LN + l] * abs(vbx) * vbx
+        fby = -L.p[(_P_DRAG0 + 1) * _LN + l] * abs(vby) * vby
+        fbz = thrust - L.p[(_P_DRAG0 + 2) * _LN + l] * abs(vbz) * vbz
+        inv_mass = L.inv[l]
+        ixx = L.p[_P_INERTIA0 * _LN + l]
+        iyy = L.p[(_P_INERTIA0 + 1) * _LN + l]
+        izz = L.p[(_P_INERTIA0 + 2) * _LN + l]
+        ds[_S_POS0 * _LN + l] = vx
+        ds[(_S_POS0 + 1) * _LN + l] = vy
+        ds[(_S_POS0 + 2) * _LN + l] = vz
+        ds[_S_VEL0 * _LN + l] = (r00 * fbx + r01 * fby + r02 * fbz) * inv_mass
+        ds[(_S_VEL0 + 1) * _LN + l] = (r10 * fbx + r11 * fby + r12 * fbz) * inv_mass
+        ds[(_S_VEL0 + 2) * _LN + l] = (r20 * fbx + r21 * fby + r22 * fbz) * inv_mass - L.p[_P_GRAVITY * _LN + l]
+        # quaternion kinematics: q_dot = 0.5 q (x) (0, w_body)
+        ds[_S_QUAT0 * _LN + l] = -0.5 * (qx * wx + qy * wy + qz * wz)
+        ds[(_S_QUAT0 + 1) * _LN + l] = 0.5 * (qw * wx + qy * wz - qz * wy)
+        ds[(_S_QUAT0 + 2) * _LN + l] = 0.5 * (qw * wy - qx * wz + qz * wx)
+        ds[(_S_QUAT0 + 3) * _LN + l] = 0.5 * (qw * wz + qx * wy - qy * wx)
+        # Euler's equations: J w_dot = tau - w x (J w)
+        ds[_S_RATES0 * _LN + l] = (tau_x - (wy * izz * wz - wz * iyy * wy)) * L.inv[1 * _LN + l]
+        ds[(_S_RATES0 + 1) * _LN + l] = (tau_y - (wz * ixx * wx - wx * izz * wz)) * L.inv[2 * _LN + l]
+        ds[(_S_RATES0 + 2) * _LN + l] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) * L.inv[3 * _LN + l]
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _rate_controller(st, e, cmds, c, p, dt, w):
-    """PX4-style rate PID and mixer: (thrust, body rates) setpoint cmds[c] -> rotor speed
-    commands w[_W_CMD + i]. Updates the controller memory (integral, previous rates) held in
-    the state row st[e]; w is the work array (rows _W_*)."""
+def _stage_derivative(L, xs, ds, n, advance):
+    """_derivative_lanes with `advance` a literal in each branch: the compiler vectorises each
+    form across lanes, and neither with the flag left to run time."""
+    if advance:
+        _derivative_lanes(L, xs, ds, n, True)
+    else:
+        _derivative_lanes(L, xs, ds, n, False)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _rate_controller_lane(L, l, dt):
+    """PX4-style rate PID and mixer for lane l: the (thrust, body rates) setpoint in the command
+    rows -> rotor speed commands (L.wcmd). Updates the controller memory (integral, previous
+    rates) in the lane's state rows."""
     for a in range(3):
-        rate = st[e, _S_RATES0 + a]
-        err = cmds[c, 1 + a] - rate
-        integ = st[e, _S_RATE_INT0 + a] + err * dt
-        lim = p[_P_RATE_I_LIMIT]
+        rate = L.st[(_S_RATES0 + a) * _LN + l]
+        err = L.cmd[(1 + a) * _LN + l] - rate
+        integ = L.st[(_S_RATE_INT0 + a) * _LN + l] + err * dt
+        lim = L.p[_P_RATE_I_LIMIT * _LN + l]
         integ = min(max(integ, -lim), lim)
-        st[e, _S_RATE_INT0 + a] = integ
-        accel_meas = (rate - st[e, _S_PREV_RATES0 + a]) / dt  # derivative on measurement, as PX4
-        st[e, _S_PREV_RATES0 + a] = rate
-        w[_W_ALPHA, a] = p[_P_RATE_P0 + a] * err + p[_P_RATE_I0 + a] * integ - p[_P_RATE_D0 + a] * accel_meas
-    collective_n = min(max(cmds[c, 0], 0.0), 1.0) * p[_P_T_MAX_TOTAL]
-    t_max = p[_P_T_MAX_TOTAL] / 4
+        L.st[(_S_RATE_INT0 + a) * _LN + l] = integ
+        accel_meas = (rate - L.st[(_S_PREV_RATES0 + a) * _LN + l]) / dt  # derivative on measurement, as PX4
+        L.st[(_S_PREV_RATES0 + a) * _LN + l] = rate
+        L.alpha[(a) * _LN + l] = (L.p[(_P_RATE_P0 + a) * _LN + l] * err
+                                        + L.p[(_P_RATE_I0 + a) * _LN + l] * integ
+                                        - L.p[(_P_RATE_D0 + a) * _LN + l] * accel_meas)  # fmt: skip
+    t_total = L.p[_P_T_MAX_TOTAL * _LN + l]
+    collective_n = min(max(L.cmd[l], 0.0), 1.0) * t_total
+    t_max = t_total / 4
     # mixer: rotor thrusts = M^-1 [collective, J alpha], desaturated in PX4's order of priority:
     # roll/pitch first (scaled down only if their spread alone exceeds the motors' range, and the
     # collective shifted to make room for them, as PX4's airmode for roll/pitch), then yaw (scaled
@@ -191,56 +231,61 @@ def _rate_controller(st, e, cmds, c, p, dt, w):
     for i in range(4):
         rp = 0.0
         for a in range(2):
-            rp += p[_P_MIXER0 + 4 * i + 1 + a] * p[_P_CTRL_INERTIA0 + a] * w[_W_ALPHA, a]
-        w[_W_TORQUE, i] = rp
-        w[_W_YAW, i] = p[_P_MIXER0 + 4 * i + 3] * p[_P_CTRL_INERTIA0 + 2] * w[_W_ALPHA, 2]
-    lo = min(min(w[_W_TORQUE, 0], w[_W_TORQUE, 1]), min(w[_W_TORQUE, 2], w[_W_TORQUE, 3]))
-    hi = max(max(w[_W_TORQUE, 0], w[_W_TORQUE, 1]), max(w[_W_TORQUE, 2], w[_W_TORQUE, 3]))
+            rp += (L.p[(_P_MIXER0 + 4 * i + 1 + a) * _LN + l] * L.p[(_P_CTRL_INERTIA0 + a) * _LN + l]
+                   * L.alpha[(a) * _LN + l])  # fmt: skip
+        L.torque[(i) * _LN + l] = rp
+        L.yaw[(i) * _LN + l] = (L.p[(_P_MIXER0 + 4 * i + 3) * _LN + l]
+                                      * L.p[(_P_CTRL_INERTIA0 + 2) * _LN + l] * L.alpha[2 * _LN + l])  # fmt: skip
+    t0, t1 = L.torque[l], L.torque[1 * _LN + l]
+    t2, t3 = L.torque[2 * _LN + l], L.torque[3 * _LN + l]
+    lo = min(min(t0, t1), min(t2, t3))
+    hi = max(max(t0, t1), max(t2, t3))
     if hi - lo > t_max:
         scale = t_max / (hi - lo)
         for i in range(4):
-            w[_W_TORQUE, i] *= scale
+            L.torque[(i) * _LN + l] *= scale
         lo *= scale
         hi *= scale
     base = collective_n / 4  # M^-1's first column is 1/4: VehicleParams requires centred rotors, sum(spin) = 0
     base = min(max(base, -lo), t_max - hi)
     yaw_scale = 1.0
     for i in range(4):
-        room = t_max - (base + w[_W_TORQUE, i]) if w[_W_YAW, i] > 0.0 else base + w[_W_TORQUE, i]
-        need = abs(w[_W_YAW, i])
+        torque, yaw = L.torque[(i) * _LN + l], L.yaw[(i) * _LN + l]
+        room = t_max - (base + torque) if yaw > 0.0 else base + torque
+        need = abs(yaw)
         if need > room:
             yaw_scale = min(yaw_scale, max(room, 0.0) / need)
+    k = L.p[_P_K_THRUST * _LN + l]
     for i in range(4):
-        w[_W_TORQUE, i] += yaw_scale * w[_W_YAW, i]
-    k = p[_P_K_THRUST]
-    for i in range(4):
-        t_i = min(max(base + w[_W_TORQUE, i], 0.0), t_max)
-        w[_W_CMD, i] = math.sqrt(t_i / k)
+        torque = L.torque[(i) * _LN + l] + yaw_scale * L.yaw[(i) * _LN + l]
+        t_i = min(max(base + torque, 0.0), t_max)
+        L.wcmd[(i) * _LN + l] = math.sqrt(t_i / k)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _ground_contact(st, e, p):
-    """Keep the vehicle at or above z = 0; a hard or upside-down touchdown latches `crashed`."""
-    z = st[e, _S_POS0 + 2]
-    if st[e, _S_CRASHED] > 0.5 or z >= 0.0:
+def _ground_contact_lane(L, l):
+    """Keep lane l at or above z = 0; a hard or upside-down touchdown latches `crashed`."""
+    z = L.st[(_S_POS0 + 2) * _LN + l]
+    if L.st[_S_CRASHED * _LN + l] > 0.5 or z >= 0.0:
         return
-    qw, qx, qy, qz = st[e, _S_QUAT0], st[e, _S_QUAT0 + 1], st[e, _S_QUAT0 + 2], st[e, _S_QUAT0 + 3]
+    qw, qx = L.st[_S_QUAT0 * _LN + l], L.st[(_S_QUAT0 + 1) * _LN + l]
+    qy, qz = L.st[(_S_QUAT0 + 2) * _LN + l], L.st[(_S_QUAT0 + 3) * _LN + l]
     body_z_up = 1 - 2 * (qx * qx + qy * qy)  # world z component of the body z axis
-    if st[e, _S_VEL0 + 2] < -p[_P_CRASH_SPEED] or body_z_up < 0.0:
-        st[e, _S_CRASHED] = 1.0
+    if L.st[(_S_VEL0 + 2) * _LN + l] < -L.p[_P_CRASH_SPEED * _LN + l] or body_z_up < 0.0:
+        L.st[_S_CRASHED * _LN + l] = 1.0
         for i in range(4):
-            st[e, _S_ROTORS0 + i] = 0.0  # the motors are cut at once
+            L.st[(_S_ROTORS0 + i) * _LN + l] = 0.0  # the motors are cut at once
     else:
         # resting on its legs: level the airframe, keep the heading
         yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-        st[e, _S_QUAT0] = math.cos(yaw / 2)
-        st[e, _S_QUAT0 + 1] = 0.0
-        st[e, _S_QUAT0 + 2] = 0.0
-        st[e, _S_QUAT0 + 3] = math.sin(yaw / 2)
-    st[e, _S_POS0 + 2] = 0.0
+        L.st[_S_QUAT0 * _LN + l] = math.cos(yaw / 2)
+        L.st[(_S_QUAT0 + 1) * _LN + l] = 0.0
+        L.st[(_S_QUAT0 + 2) * _LN + l] = 0.0
+        L.st[(_S_QUAT0 + 3) * _LN + l] = math.sin(yaw / 2)
+    L.st[(_S_POS0 + 2) * _LN + l] = 0.0
     for a in range(3):
-        st[e, _S_VEL0 + a] = 0.0  # ground friction stops it; it lifts off again once thrust > weight
-        st[e, _S_RATES0 + a] = 0.0
+        L.st[(_S_VEL0 + a) * _LN + l] = 0.0  # ground friction stops it; it lifts off again once thrust > weight
+        L.st[(_S_RATES0 + a) * _LN + l] = 0.0
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -253,92 +298,157 @@ def lag_decays(p, dt):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def advance_row(st, e, cmds, c, level, p, dt, n_steps, decay_up, decay_down, w):
-    """The physics of `step` for the state row st[e], in place: n_steps physics steps of dt with
-    the command cmds[c] held; decay_up/down from lag_decays(p, dt); w from new_work(), one per
-    thread. The compiled form every fused loop calls (tasks.kernels, ars.fused): there is no
-    other copy of the physics. Rows are addressed by index, never sliced into views: at two
-    physics steps per call, a view's reference counting would cost more than the physics."""
-    # constant over the call: the divisions of every RK4 stage become multiplications
-    inv_mass = 1.0 / p[_P_MASS]
-    inv_ixx, inv_iyy, inv_izz = 1.0 / p[_P_INERTIA0], 1.0 / p[_P_INERTIA0 + 1], 1.0 / p[_P_INERTIA0 + 2]
+def advance_lanes(L, n, level, dt, n_steps):
+    """The physics of `step` for lanes 0 .. n - 1 of L, in place: n_steps physics steps of dt with
+    each lane's command L.cmd held. The one compiled form of the physics: every caller (step,
+    InPlaceStepper, the fused loops of tasks.kernels, envs.kernels and ars.fused) loads its rows
+    into lanes (load_state_lane, load_params_lane, command_lane) and runs this."""
+    advance = False
+    for l in range(n):
+        # constant over the call: the divisions of every RK4 stage become multiplications
+        L.inv[l] = 1.0 / L.p[_P_MASS * _LN + l]
+        for a in range(3):
+            L.inv[(1 + a) * _LN + l] = 1.0 / L.p[(_P_INERTIA0 + a) * _LN + l]
+        advance = advance or L.p[_P_ADVANCE_RATIO_MODEL * _LN + l] > 0.5
     for _ in range(n_steps):
-        if st[e, _S_CRASHED] > 0.5:
-            for i in range(4):
-                st[e, _S_ROTORS0 + i] = 0.0  # a crashed vehicle has its motors cut and stays put
-            return
         if level == CTBR:
-            _rate_controller(st, e, cmds, c, p, dt, w)
+            for l in range(n):
+                if not L.st[_S_CRASHED * _LN + l] > 0.5:
+                    _rate_controller_lane(L, l, dt)
         else:
-            for i in range(4):
-                w[_W_CMD, i] = min(max(cmds[c, i], 0.0), 1.0) * p[_P_W_MAX]
+            for l in range(n):
+                w_max = L.p[_P_W_MAX * _LN + l]
+                for i in range(4):
+                    L.wcmd[(i) * _LN + l] = min(max(L.cmd[(i) * _LN + l], 0.0), 1.0) * w_max
         # first-order motor lag, exact for a command held over the step:
         # w(t) = w_cmd + (w0 - w_cmd) exp(-t / tau), tau the rise or fall constant (0: a jump)
-        for i in range(4):
-            w0 = st[e, _S_ROTORS0 + i]
-            w_cmd = w[_W_CMD, i]
-            rising = w_cmd > w0
-            tau = p[_P_TAU_UP] if rising else p[_P_TAU_DOWN]
-            decay_half = decay_up if rising else decay_down
-            if not tau > 0.0:
-                st[e, _S_ROTORS0 + i] = w_cmd
-            w[_W_HALF, i] = w_cmd + (w0 - w_cmd) * decay_half
-            w[_W_END, i] = w_cmd + (w0 - w_cmd) * decay_half * decay_half
-        # RK4 over the rigid body (the first _NB columns), the rotor speeds of each stage taken
-        # from the exact lag
-        _derivative(st, e, p, inv_mass, inv_ixx, inv_iyy, inv_izz, w, _W_K1)
-        for j in range(_NB):
-            w[_W_TMP, j] = st[e, j] + 0.5 * dt * w[_W_K1, j]
-        for i in range(4):
-            w[_W_TMP, _S_ROTORS0 + i] = w[_W_HALF, i]
-        _derivative(w, _W_TMP, p, inv_mass, inv_ixx, inv_iyy, inv_izz, w, _W_K2)
-        for j in range(_NB):
-            w[_W_TMP, j] = st[e, j] + 0.5 * dt * w[_W_K2, j]
-        for i in range(4):
-            w[_W_TMP, _S_ROTORS0 + i] = w[_W_HALF, i]
-        _derivative(w, _W_TMP, p, inv_mass, inv_ixx, inv_iyy, inv_izz, w, _W_K3)
-        for j in range(_NB):
-            w[_W_TMP, j] = st[e, j] + dt * w[_W_K3, j]
-        for i in range(4):
-            w[_W_TMP, _S_ROTORS0 + i] = w[_W_END, i]
-        _derivative(w, _W_TMP, p, inv_mass, inv_ixx, inv_iyy, inv_izz, w, _W_K4)
-        for j in range(_NB):
-            st[e, j] += dt / 6.0 * (w[_W_K1, j] + 2 * w[_W_K2, j] + 2 * w[_W_K3, j] + w[_W_K4, j])
-        for i in range(4):
-            st[e, _S_ROTORS0 + i] = w[_W_END, i]
-        norm = math.sqrt(st[e, 6] * st[e, 6] + st[e, 7] * st[e, 7] + st[e, 8] * st[e, 8] + st[e, 9] * st[e, 9])
-        inv_norm = 1.0 / norm
-        for j in range(_S_QUAT0, _S_QUAT0 + 4):
-            st[e, j] *= inv_norm
-        _ground_contact(st, e, p)
+        for l in range(n):
+            crashed = L.st[_S_CRASHED * _LN + l] > 0.5
+            for i in range(4):
+                w0 = L.st[(_S_ROTORS0 + i) * _LN + l]
+                w_cmd = L.wcmd[(i) * _LN + l]
+                rising = w_cmd > w0
+                tau = L.p[_P_TAU_UP * _LN + l] if rising else L.p[_P_TAU_DOWN * _LN + l]
+                decay_half = L.decay[l] if rising else L.decay[1 * _LN + l]
+                # a crashed vehicle has its motors cut (and stays put: its state is kept below)
+                L.st[(_S_ROTORS0 + i) * _LN + l] = 0.0 if crashed else (w0 if tau > 0.0 else w_cmd)
+                L.half[(i) * _LN + l] = w_cmd + (w0 - w_cmd) * decay_half
+                L.end[(i) * _LN + l] = w_cmd + (w0 - w_cmd) * decay_half * decay_half
+        # RK4 over the rigid body (the first _NB rows), the rotor speeds of each stage taken from
+        # the exact lag
+        _stage_derivative(L, L.st, L.k1, n, advance)
+        for l in range(n):
+            for j in range(_NB):
+                L.tmp[(j) * _LN + l] = L.st[(j) * _LN + l] + 0.5 * dt * L.k1[(j) * _LN + l]
+            for i in range(4):
+                L.tmp[(_S_ROTORS0 + i) * _LN + l] = L.half[(i) * _LN + l]
+        _stage_derivative(L, L.tmp, L.k2, n, advance)
+        for l in range(n):
+            for j in range(_NB):
+                L.tmp[(j) * _LN + l] = L.st[(j) * _LN + l] + 0.5 * dt * L.k2[(j) * _LN + l]
+        _stage_derivative(L, L.tmp, L.k3, n, advance)
+        for l in range(n):
+            for j in range(_NB):
+                L.tmp[(j) * _LN + l] = L.st[(j) * _LN + l] + dt * L.k3[(j) * _LN + l]
+            for i in range(4):
+                L.tmp[(_S_ROTORS0 + i) * _LN + l] = L.end[(i) * _LN + l]
+        _stage_derivative(L, L.tmp, L.k4, n, advance)
+        for l in range(n):
+            crashed = L.st[_S_CRASHED * _LN + l] > 0.5
+            for j in range(_NB):
+                x = L.st[(j) * _LN + l]
+                k_sum = L.k1[(j) * _LN + l] + 2 * L.k2[(j) * _LN + l] + 2 * L.k3[(j) * _LN + l] + L.k4[(j) * _LN + l]
+                L.st[(j) * _LN + l] = x if crashed else x + dt / 6.0 * k_sum
+            for i in range(4):
+                w_end = L.end[(i) * _LN + l]
+                L.st[(_S_ROTORS0 + i) * _LN + l] = 0.0 if crashed else w_end
+            q0 = L.st[_S_QUAT0 * _LN + l]
+            q1 = L.st[(_S_QUAT0 + 1) * _LN + l]
+            q2 = L.st[(_S_QUAT0 + 2) * _LN + l]
+            q3 = L.st[(_S_QUAT0 + 3) * _LN + l]
+            inv_norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+            L.st[_S_QUAT0 * _LN + l] = q0 if crashed else q0 * inv_norm
+            L.st[(_S_QUAT0 + 1) * _LN + l] = q1 if crashed else q1 * inv_norm
+            L.st[(_S_QUAT0 + 2) * _LN + l] = q2 if crashed else q2 * inv_norm
+            L.st[(_S_QUAT0 + 3) * _LN + l] = q3 if crashed else q3 * inv_norm
+        for l in range(n):
+            if L.st[(_S_POS0 + 2) * _LN + l] < 0.0:
+                _ground_contact_lane(L, l)
 
 
 @numba.njit(cache=True)
-def new_work():
-    """The work array of advance_row (rows _W_*: RK4 stages, stage state, rotor and rate
-    controller vectors), one per thread."""
-    return np.empty((_W_ROWS, _NC))
+def new_lanes(queue_commands):
+    """The Lanes of advance_lanes, with room for queue_commands commands per lane; one per thread."""
+    z = np.zeros
+    return Lanes(z(_S_SIZE * _LN), z(4 * _LN), z(_P_SIZE * _LN), z(2 * _LN), z(4 * _LN), z(_NC * _LN), z(_NC * _LN),
+                 z(_NC * _LN), z(_NC * _LN), z(_NC * _LN), z(4 * _LN), z(4 * _LN), z(4 * _LN), z(3 * _LN), z(4 * _LN),
+                 z(4 * _LN), z(_LN), z(4 * queue_commands * _LN))  # fmt: skip
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def load_state_lane(L, l, st, e):
+    """State row st[e] into lane l."""
+    for c in range(_S_SIZE):
+        L.st[c * _LN + l] = st[e, c]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def store_state_lane(L, l, st, e):
+    """Lane l's state back into row st[e]."""
+    for c in range(_S_SIZE):
+        st[e, c] = L.st[c * _LN + l]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def load_params_lane(L, l, p, dt):
+    """The vehicle parameter row p (kernel_array layout) into lane l, and its lag decays for dt."""
+    for c in range(_P_SIZE):
+        L.p[c * _LN + l] = p[c]
+    up, down = lag_decays(p, dt)
+    L.decay[l] = up
+    L.decay[_LN + l] = down
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def command_lane(L, l, cmds, c):
+    """Command cmds[c] into lane l, held over the physics steps that follow."""
+    for i in range(4):
+        L.cmd[i * _LN + l] = cmds[c, i]
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
 def _simulate(state, command, level, p, dt, n_steps):
-    """Advance every row of `state` in place; releases the GIL so threads can share a batch."""
-    w = new_work()
-    decay_up, decay_down = lag_decays(p, dt)
-    for e in range(state.shape[0]):
-        advance_row(state, e, command, e, level, p, dt, n_steps, decay_up, decay_down, w)
+    """Advance every row of `state` in place, LANES rows at a time; releases the GIL so threads
+    can share a batch."""
+    lanes = new_lanes(0)
+    for l in range(_LN):
+        load_params_lane(lanes, l, p, dt)
+    for g in range(0, state.shape[0], _LN):
+        n = min(_LN, state.shape[0] - g)
+        for l in range(n):
+            load_state_lane(lanes, l, state, g + l)
+            command_lane(lanes, l, command, g + l)
+        advance_lanes(lanes, n, level, dt, n_steps)
+        for l in range(n):
+            store_state_lane(lanes, l, state, g + l)
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
 def _simulate_rows(state, command, param_rows, level, dt, n_steps):
     """_simulate with each row's own parameters param_rows[e] (per-episode vehicles and air)."""
-    w = new_work()
+    lanes = new_lanes(0)
     pe = np.empty(param_rows.shape[1])
-    for e in range(state.shape[0]):
-        for c in range(pe.size):
-            pe[c] = param_rows[e, c]
-        decay_up, decay_down = lag_decays(pe, dt)
-        advance_row(state, e, command, e, level, pe, dt, n_steps, decay_up, decay_down, w)
+    for g in range(0, state.shape[0], _LN):
+        n = min(_LN, state.shape[0] - g)
+        for l in range(n):
+            for c in range(pe.size):
+                pe[c] = param_rows[g + l, c]
+            load_params_lane(lanes, l, pe, dt)
+            load_state_lane(lanes, l, state, g + l)
+            command_lane(lanes, l, command, g + l)
+        advance_lanes(lanes, n, level, dt, n_steps)
+        for l in range(n):
+            store_state_lane(lanes, l, state, g + l)
 
 
 _POOL: ThreadPoolExecutor | None = None

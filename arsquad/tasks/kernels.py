@@ -146,6 +146,7 @@ _T_GUST_STD = T.GUST_STD
 _T_ACTION_LOSS, _T_OBS_LOSS = T.ACTION_LOSS, T.OBS_LOSS
 _W_WIND_MEAN0, _W_GUST0, _W_OBS_DELAY = W.WIND_MEAN0, W.GUST0, W.OBS_DELAY
 _P_WIND0 = P.WIND0
+_LANES = dynamics.LANES
 _M_CROSSED = M.CROSSED
 _M_PREV_HEIGHT_ERROR = M.PREV_HEIGHT_ERROR
 _M_SQ_ERROR_COUNT = M.SQ_ERROR_COUNT
@@ -362,39 +363,60 @@ F_CRASHED, F_OUT, F_TRUNCATED, F_SUCCESS, F_SIZE = 0, 1, 2, 3, 4
 
 @numba.njit(cache=True)
 def new_queue(past):
-    """A work array for fly_row: room for this step's command and the Q past ones."""
+    """A work array for one row's commands: this step's and the Q past ones (past (N, Q, 4))."""
     return np.empty((past.shape[1] + 1, 4))
 
 
+@numba.njit(cache=True)
+def new_lanes(past):
+    """dynamics.advance_lanes' Lanes with room for each lane's command queue: this step's command
+    and the Q past ones (past (N, Q, 4)); one per thread."""
+    return dynamics.new_lanes(past.shape[1] + 1)
+
+
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def fly_row(st, e, queue, past, delay, level, p, dt, k, decay_up, decay_down, w):
-    """One control period of physics for the state row st[e] with this step's command in
-    queue[0], through the action delay: with delay = q k + r physics steps, the command of step
-    t - q - 1 for the first r physics steps, that of t - q for the rest. past[e] (Q, 4) holds the
-    commands of steps t - 1, t - 2, ... (Q = 0: no delay) and is shifted by one."""
+def board_lane(L, l, state, e, queue, past, delay):
+    """Row e into lane l for its control step's physics: its state, its action delay (physics
+    steps) and the commands the delay may reach, this step's queue[0] then past[e] (the commands
+    of steps t - 1, t - 2, ...); past[e] is then shifted by one, this step's command first."""
+    dynamics.load_state_lane(L, l, state, e)
+    L.delay[l] = delay
     n_past = past.shape[1]
-    q, r = 0, 0
-    if n_past > 0:
-        for i in range(n_past):
-            for c in range(4):
-                queue[1 + i, c] = past[e, i, c]
-        q = delay // k
-        r = delay - q * k
-    # one or two segments of physics, each with its command held
-    for segment in range(2 if r > 0 else 1):
-        first = segment == 0 and r > 0
-        dynamics.advance_row(st, e, queue, q + 1 if first else q, level, p, dt, r if first else k - r,
-                             decay_up, decay_down, w)  # fmt: skip
+    for c in range(4):
+        L.queue[c * _LANES + l] = queue[0, c]
     for i in range(n_past):
         for c in range(4):
-            past[e, i, c] = queue[i, c]
+            L.queue[(4 * (1 + i) + c) * _LANES + l] = past[e, i, c]
+    for i in range(n_past - 1, 0, -1):
+        for c in range(4):
+            past[e, i, c] = past[e, i - 1, c]
+    if n_past > 0:
+        for c in range(4):
+            past[e, 0, c] = queue[0, c]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def fly_lanes(L, n, n_past, level, dt, k):
+    """One control period (k physics steps) for lanes 0 .. n - 1 (board_lane), through each lane's
+    action delay: with delay = q k + r physics steps, the command of step t - q - 1 for the first
+    r physics steps, that of t - q for the rest (n_past = 0: no delay, this step's command)."""
+    for s in range(k):
+        for l in range(n):
+            j = 0
+            if n_past > 0:
+                d = int(L.delay[l])
+                q = d // k
+                j = q + 1 if s < d - q * k else q
+            for c in range(4):
+                L.cmd[c * _LANES + l] = L.queue[(4 * j + c) * _LANES + l]
+        dynamics.advance_lanes(L, n, level, dt, 1)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def lose_action_row(ta, e, rng, queue, past):
     """A lossy link (T.ACTION_LOSS > 0; past has room for one command, EpisodeSpec's
     command_queue_size): with that probability this step's command queue[0] is lost and the
-    vehicle keeps the last one it received, past[e, 0]. Called before fly_row."""
+    vehicle keeps the last one it received, past[e, 0]. Called before board_lane."""
     if ta[_T_ACTION_LOSS] > 0.0 and past.shape[1] > 0 and uniform_row(rng, e) < ta[_T_ACTION_LOSS]:
         for c in range(4):
             queue[0, c] = past[e, 0, c]
@@ -419,26 +441,38 @@ def task_step_row(ta, st, e, mem, obs, o, flags):
 @numba.njit(cache=True, error_model="numpy", nogil=True)
 def control_step(state, past, delay, mem, params, world, rng, hist, action, obs, sensed, reward, flags, level, dt, k, ta):
     """One control step of N episodes in place: normalised actions (N, 4) -> commands -> the
-    wind -> physics (with the action delay; each episode's own vehicle parameters params[e]) ->
-    task -> the true observation obs[e] and the one the policy sees, sensed[e]. Returns False
-    if an action was not finite (nothing of that row is changed)."""
-    w = dynamics.new_work()
+    wind -> physics (with the action delay; each episode's own vehicle parameters params[e];
+    dynamics.LANES episodes side by side) -> task -> the true observation obs[e] and the one the
+    policy sees, sensed[e]. Returns False if an action was not finite (nothing of that row is
+    changed)."""
+    lw = new_lanes(past)
     queue = new_queue(past)
     fl = np.zeros(F_SIZE)
     pe = new_params_row(params)
+    rows = np.empty(_LANES, dtype=np.int64)
     ok = True
-    for e in range(state.shape[0]):
-        for c in range(pe.size):
-            pe[c] = params[e, c]
-        if not command_from_action_row(action, e, level, pe, queue, 0):
-            ok = False
-            continue
-        decay_up, decay_down = dynamics.lag_decays(pe, dt)
-        wind_row(ta, world, e, rng, pe)
-        lose_action_row(ta, e, rng, queue, past)
-        fly_row(state, e, queue, past, delay[e], level, pe, dt, k, decay_up, decay_down, w)
-        reward[e] = task_step_row(ta, state, e, mem, obs, e, fl)
-        sense_row(ta, obs, e, hist, world, e, rng, sensed, e)
-        for c in range(F_SIZE):
-            flags[e, c] = fl[c]
+    e = 0
+    while e < state.shape[0]:
+        n = 0
+        while n < _LANES and e < state.shape[0]:
+            for c in range(pe.size):
+                pe[c] = params[e, c]
+            if command_from_action_row(action, e, level, pe, queue, 0):
+                wind_row(ta, world, e, rng, pe)
+                lose_action_row(ta, e, rng, queue, past)
+                board_lane(lw, n, state, e, queue, past, delay[e])
+                dynamics.load_params_lane(lw, n, pe, dt)
+                rows[n] = e
+                n += 1
+            else:
+                ok = False
+            e += 1
+        fly_lanes(lw, n, past.shape[1], level, dt, k)
+        for l in range(n):
+            r = rows[l]
+            dynamics.store_state_lane(lw, l, state, r)
+            reward[r] = task_step_row(ta, state, r, mem, obs, r, fl)
+            sense_row(ta, obs, r, hist, world, r, rng, sensed, r)
+            for c in range(F_SIZE):
+                flags[r, c] = fl[c]
     return ok

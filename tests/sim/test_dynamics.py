@@ -464,7 +464,7 @@ def _random_commands(p, control, n, rng):
 
 
 @pytest.mark.parametrize("control", ["motors", "ctbr"])
-@pytest.mark.parametrize("n", [16, 600])  # 600 > 512 runs on the thread pool
+@pytest.mark.parametrize("n", [13, 16, 600])  # 13: a partial group of lanes; 600 > 512 runs on the thread pool
 def test_batched_equals_looped(vehicle, control, n):
     p = vehicle
     rng = np.random.default_rng(n)
@@ -472,8 +472,11 @@ def test_batched_equals_looped(vehicle, control, n):
     c = _random_commands(p, control, n, rng)
     batched = step(s, c, p, control, n_steps=20)
     looped = np.concatenate([step(s[i : i + 1], c[i : i + 1], p, control, n_steps=20) for i in range(n)])
-    np.testing.assert_array_equal(batched, looped)  # same kernel per row: bit-identical
-    assert np.any(batched[:, 2] == 0.0)  # the ground-contact path ran for some rows
+    # rows side by side in the lanes (the vectorised loops) equal each row alone (their scalar
+    # remainder), bit for bit
+    np.testing.assert_array_equal(batched, looped)
+    if n >= 16:
+        assert np.any(batched[:, 2] == 0.0)  # the ground-contact path ran for some rows
     assert np.all(np.any(batched != s, axis=1))  # every row moved
 
 
