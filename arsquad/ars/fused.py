@@ -23,7 +23,7 @@ import numpy as np
 from arsquad.ars.normalizer import StatAccumulator
 from arsquad.sim import dynamics
 from arsquad.sim.control import command_from_action_row
-from arsquad.sim.layout import P, S
+from arsquad.sim.layout import S
 from arsquad.tasks import kernels
 from arsquad.tasks.core import O
 from arsquad.tasks.episode import EpisodeSpec, Episodes
@@ -36,7 +36,6 @@ _F_CRASHED, _F_OUT, _F_TRUNCATED, _F_SUCCESS, _F_SIZE = (
 _M_STEP, _M_SQ_SUM, _M_SQ_COUNT = kernels.M.STEP, kernels.M.SQ_ERROR_SUM, kernels.M.SQ_ERROR_COUNT
 _T_MAX_STEPS = kernels.T.MAX_STEPS
 _LANES = dynamics.LANES
-_P_WIND0 = P.WIND0
 _OBS = O.SIZE
 # a fused rollout of fewer episodes stays on one thread. An x500 episode of 250 control steps
 # costs about 0.15 ms, handing a block to a thread about 0.05 ms, so two threads should pay from a
@@ -62,7 +61,6 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
     finite."""
     lw = kernels.new_lanes(past)
     queue = kernels.new_queue(past)
-    pe = kernels.new_params_row(params)
     obs = np.empty((_LANES, _OBS))
     seen = np.empty((_LANES, _OBS))
     acts = np.empty((_LANES, 4))
@@ -85,9 +83,8 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
                 lane_e[lane] = e
                 lane_total[lane] = 0.0
                 lane_t[lane] = 0
-                for c in range(pe.size):
-                    pe[c] = params[e, c]
-                dynamics.load_params_lane(lw, lane, pe, dt)
+                dynamics.load_params_lane(lw, lane, params, e, dt)
+                dynamics.load_state_lane(lw, lane, state, e)  # the lane holds it from now on
                 if trace_slot[e] >= 0:
                     for c in range(state.shape[1]):
                         tr_state[trace_slot[e], 0, c] = state[e, c]
@@ -116,15 +113,11 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
                     acc = acc + weights[pol, i, j] * z[j]
                 v = offset[i] + acc
                 acts[lane, i] = min(max(v, -1.0), 1.0) if math.isfinite(v) else v
-            for c in range(pe.size):
-                pe[c] = params[e, c]
-            if not command_from_action_row(acts, lane, level, pe, queue, 0):
+            if not command_from_action_row(acts, lane, level, params, e, queue, 0):
                 return e
-            kernels.wind_row(ta, world, e, rng, pe)
-            for a in range(3):
-                lw.p[(_P_WIND0 + a) * _LANES + lane] = pe[_P_WIND0 + a]
+            dynamics.set_wind_lane(lw, lane, kernels.wind_row(ta, world, e, rng))
             kernels.lose_action_row(ta, e, rng, queue, past)
-            kernels.board_lane(lw, lane, state, e, queue, past, delay[e])
+            kernels.board_lane(lw, lane, e, queue, past, delay[e])
         kernels.fly_lanes(lw, n, past.shape[1], level, dt, k)
         for lane in range(n):
             e = lane_e[lane]

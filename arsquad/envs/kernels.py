@@ -135,7 +135,6 @@ def step_block(state, past, delay, mem, params, world, rng, hist, autoreset, ahe
     queue = kernels.new_queue(past)
     obs = np.empty((1, _OBS))
     seen = np.empty((1, _OBS))
-    pe = kernels.new_params_row(params)
     fl = np.zeros(_F_SIZE)
     rows = np.empty(dynamics.LANES, dtype=np.int64)
     counts = 0
@@ -176,13 +175,12 @@ def step_block(state, past, delay, mem, params, world, rng, hist, autoreset, ahe
                 clip_row_to_float32(seen, 0, low, high, obs32, e)
                 info_row(state, e, mem, control_dt, info)
             else:
-                for c in range(pe.size):
-                    pe[c] = params[e, c]
-                command_from_action_row(action, e, level, pe, queue, 0)
-                kernels.wind_row(ta, world, e, rng, pe)
+                command_from_action_row(action, e, level, params, e, queue, 0)
+                dynamics.load_params_lane(lw, m, params, e, dt)
+                dynamics.set_wind_lane(lw, m, kernels.wind_row(ta, world, e, rng))
                 kernels.lose_action_row(ta, e, rng, queue, past)
-                kernels.board_lane(lw, m, state, e, queue, past, delay[e])
-                dynamics.load_params_lane(lw, m, pe, dt)
+                dynamics.load_state_lane(lw, m, state, e)
+                kernels.board_lane(lw, m, e, queue, past, delay[e])
                 rows[m] = e
                 m += 1
             e += 1

@@ -36,17 +36,17 @@ def check_control(control: str) -> str:
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def command_from_action_row(acts, i_act, level, p, cmds, i_cmd):
+def command_from_action_row(acts, i_act, level, params, i_par, cmds, i_cmd):
     """The action -> command map for one row, compiled (the fused loops call it): the action
-    acts[i_act] to the command cmds[i_cmd] (layout C); p is the vehicle's kernel_array. Returns
-    True, or False (nothing written) for a non-finite action."""
+    acts[i_act] to the command cmds[i_cmd] (layout C); params[i_par] is the vehicle's
+    kernel_array. Returns True, or False (nothing written) for a non-finite action."""
     for i in range(4):
         if not math.isfinite(acts[i_act, i]):
             return False
     if level == CTBR:
         cmds[i_cmd, 0] = (min(max(acts[i_act, 0], -1.0), 1.0) + 1.0) / 2.0
         for i in range(3):
-            cmds[i_cmd, 1 + i] = min(max(acts[i_act, 1 + i], -1.0), 1.0) * p[_P_MAX_RATE0 + i]
+            cmds[i_cmd, 1 + i] = min(max(acts[i_act, 1 + i], -1.0), 1.0) * params[i_par, _P_MAX_RATE0 + i]
     else:
         for i in range(4):
             cmds[i_cmd, i] = (min(max(acts[i_act, i], -1.0), 1.0) + 1.0) / 2.0
@@ -54,10 +54,10 @@ def command_from_action_row(acts, i_act, level, p, cmds, i_cmd):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _commands_from_actions(a, level, p, cmd):
+def _commands_from_actions(a, level, params, cmd):
     ok = True
     for e in range(a.shape[0]):
-        ok &= command_from_action_row(a, e, level, p, cmd, e)
+        ok &= command_from_action_row(a, e, level, params, 0, cmd, e)
     return ok
 
 
@@ -72,7 +72,7 @@ def action_to_command(action: np.ndarray, params: VehicleParams, control: str) -
     if a.ndim != 2 or a.shape[1] != ACTION_SIZE:
         raise ValueError(f"actions must have shape (N, {ACTION_SIZE}), got {a.shape}")
     cmd = np.empty_like(a)
-    if not _commands_from_actions(a, CONTROL_LEVELS[check_control(control)], params.kernel_array, cmd):
+    if not _commands_from_actions(a, CONTROL_LEVELS[check_control(control)], params.kernel_array[None], cmd):
         raise ValueError("actions must be finite (got NaN or inf)")
     return cmd
 

@@ -289,11 +289,11 @@ def _ground_contact_lane(L, l):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def lag_decays(p, dt):
+def lag_decays(tau_up, tau_down, dt):
     """exp(-dt / (2 tau)) for the rise and the fall time constants (0 for a jump): the motor
     lag's decay over half a physics step, constant for a vehicle and dt, so computed once."""
-    up = math.exp(-0.5 * dt / p[_P_TAU_UP]) if p[_P_TAU_UP] > 0.0 else 0.0
-    down = math.exp(-0.5 * dt / p[_P_TAU_DOWN]) if p[_P_TAU_DOWN] > 0.0 else 0.0
+    up = math.exp(-0.5 * dt / tau_up) if tau_up > 0.0 else 0.0
+    down = math.exp(-0.5 * dt / tau_down) if tau_down > 0.0 else 0.0
     return up, down
 
 
@@ -400,13 +400,21 @@ def store_state_lane(L, l, st, e):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def load_params_lane(L, l, p, dt):
-    """The vehicle parameter row p (kernel_array layout) into lane l, and its lag decays for dt."""
+def load_params_lane(L, l, params, e, dt):
+    """The vehicle parameter row params[e] (kernel_array layout) into lane l, and its lag decays
+    for dt."""
     for c in range(_P_SIZE):
-        L.p[c * _LN + l] = p[c]
-    up, down = lag_decays(p, dt)
+        L.p[c * _LN + l] = params[e, c]
+    up, down = lag_decays(params[e, _P_TAU_UP], params[e, _P_TAU_DOWN], dt)
     L.decay[l] = up
     L.decay[_LN + l] = down
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def set_wind_lane(L, l, wind):
+    """The air velocity (ENU m/s, a 3-tuple) lane l flies in from now on (P.WIND)."""
+    for a in range(3):
+        L.p[(_P_WIND0 + a) * _LN + l] = wind[a]
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -417,33 +425,20 @@ def command_lane(L, l, cmds, c):
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)
-def _simulate(state, command, level, p, dt, n_steps):
-    """Advance every row of `state` in place, LANES rows at a time; releases the GIL so threads
-    can share a batch."""
+def _simulate(state, command, params, level, dt, n_steps):
+    """Advance every row of `state` in place, LANES rows at a time, row e with the parameters
+    params[e] (N rows), or all with params[0] (one row); releases the GIL so threads can share
+    a batch."""
     lanes = new_lanes(0)
-    for l in range(_LN):
-        load_params_lane(lanes, l, p, dt)
+    own = params.shape[0] > 1
+    if not own:
+        for l in range(_LN):
+            load_params_lane(lanes, l, params, 0, dt)
     for g in range(0, state.shape[0], _LN):
         n = min(_LN, state.shape[0] - g)
         for l in range(n):
-            load_state_lane(lanes, l, state, g + l)
-            command_lane(lanes, l, command, g + l)
-        advance_lanes(lanes, n, level, dt, n_steps)
-        for l in range(n):
-            store_state_lane(lanes, l, state, g + l)
-
-
-@numba.njit(cache=True, error_model="numpy", nogil=True)
-def _simulate_rows(state, command, param_rows, level, dt, n_steps):
-    """_simulate with each row's own parameters param_rows[e] (per-episode vehicles and air)."""
-    lanes = new_lanes(0)
-    pe = np.empty(param_rows.shape[1])
-    for g in range(0, state.shape[0], _LN):
-        n = min(_LN, state.shape[0] - g)
-        for l in range(n):
-            for c in range(pe.size):
-                pe[c] = param_rows[g + l, c]
-            load_params_lane(lanes, l, pe, dt)
+            if own:
+                load_params_lane(lanes, l, params, g + l, dt)
             load_state_lane(lanes, l, state, g + l)
             command_lane(lanes, l, command, g + l)
         advance_lanes(lanes, n, level, dt, n_steps)
@@ -522,11 +517,11 @@ def step(
         rows = np.ascontiguousarray(param_rows, dtype=np.float64)
         if rows.shape != (state.shape[0], P.SIZE):
             raise ValueError(f"param_rows must have shape ({state.shape[0]}, {P.SIZE}), got {rows.shape}")
-        run_in_blocks(_simulate_rows, out.shape[0], _PARALLEL_MIN_BATCH, (out, command, rows),
+        run_in_blocks(_simulate, out.shape[0], _PARALLEL_MIN_BATCH, (out, command, rows),
                       (control_level_id(control), dt, int(n_steps)))  # fmt: skip
         return out
     run_in_blocks(_simulate, out.shape[0], _PARALLEL_MIN_BATCH, (out, command),
-                  (control_level_id(control), params.kernel_array, dt, int(n_steps)))  # fmt: skip
+                  (params.kernel_array[None], control_level_id(control), dt, int(n_steps)))  # fmt: skip
     return out
 
 
@@ -543,11 +538,11 @@ class InPlaceStepper:
         self.state = state
         self.command = np.zeros((state.shape[0], 4))
         self._level = control_level_id(control)
-        self._params = params.kernel_array
+        self._params = params.kernel_array[None]
 
     def advance(self, dt_s: float, n_steps: int = 1) -> None:
         """n_steps physics steps of dt_s with `command` held (equal to step's result bit for bit)."""
-        _simulate(self.state, self.command, self._level, self._params, dt_s, n_steps)
+        _simulate(self.state, self.command, self._params, self._level, dt_s, n_steps)
 
 
 def make_state(

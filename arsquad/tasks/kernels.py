@@ -145,7 +145,6 @@ _T_GUST_KICK = T.GUST_KICK
 _T_GUST_STD = T.GUST_STD
 _T_ACTION_LOSS, _T_OBS_LOSS = T.ACTION_LOSS, T.OBS_LOSS
 _W_WIND_MEAN0, _W_GUST0, _W_OBS_DELAY = W.WIND_MEAN0, W.GUST0, W.OBS_DELAY
-_P_WIND0 = P.WIND0
 _LANES = dynamics.LANES
 _M_CROSSED = M.CROSSED
 _M_PREV_HEIGHT_ERROR = M.PREV_HEIGHT_ERROR
@@ -262,16 +261,16 @@ def normal_row(rng, e):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def wind_row(ta, world, e, rng, pe):
+def wind_row(ta, world, e, rng):
     """Before a control step's physics: the gust's Ornstein-Uhlenbeck step (none without gusts),
-    then the air velocity (constant wind + gust, held over the control period) into the vehicle
-    parameter row pe (P.WIND)."""
+    then the air velocity (constant wind + gust, ENU m/s, held over the control period) the
+    vehicle flies in, returned for its P.WIND (dynamics.set_wind_lane)."""
     if ta[_T_GUST_STD] > 0.0:
         phi, kick = ta[_T_GUST_PHI], ta[_T_GUST_KICK]
         for a in range(3):
             world[e, _W_GUST0 + a] = phi * world[e, _W_GUST0 + a] + kick * normal_row(rng, e)
-    for a in range(3):
-        pe[_P_WIND0 + a] = world[e, _W_WIND_MEAN0 + a] + world[e, _W_GUST0 + a]
+    return (world[e, _W_WIND_MEAN0] + world[e, _W_GUST0], world[e, _W_WIND_MEAN0 + 1] + world[e, _W_GUST0 + 1],
+            world[e, _W_WIND_MEAN0 + 2] + world[e, _W_GUST0 + 2])  # fmt: skip
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -325,12 +324,6 @@ def start_sensing(ta, obs, hist, world, rng, out):
         sense_row(ta, obs, e, hist, world, e, rng, out, e)
 
 
-@numba.njit(cache=True)
-def new_params_row(params):
-    """A work row for one episode's vehicle parameters (with its wind), one per thread."""
-    return np.empty(params.shape[1])
-
-
 # ---- batches of rows (tasks.core's functions) --------------------------------------------------
 @numba.njit(cache=True, error_model="numpy")
 def observe_batch(ta, state, obs):
@@ -375,11 +368,11 @@ def new_lanes(past):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def board_lane(L, l, state, e, queue, past, delay):
-    """Row e into lane l for its control step's physics: its state, its action delay (physics
-    steps) and the commands the delay may reach, this step's queue[0] then past[e] (the commands
-    of steps t - 1, t - 2, ...); past[e] is then shifted by one, this step's command first."""
-    dynamics.load_state_lane(L, l, state, e)
+def board_lane(L, l, e, queue, past, delay):
+    """Row e's command queue into lane l for its control step's physics: its action delay
+    (physics steps) and the commands the delay may reach, this step's queue[0] then past[e] (the
+    commands of steps t - 1, t - 2, ...); past[e] is then shifted by one, this step's command
+    first. (The lane's state and parameters: dynamics.load_state_lane, load_params_lane.)"""
     L.delay[l] = delay
     n_past = past.shape[1]
     for c in range(4):
@@ -448,20 +441,18 @@ def control_step(state, past, delay, mem, params, world, rng, hist, action, obs,
     lw = new_lanes(past)
     queue = new_queue(past)
     fl = np.zeros(F_SIZE)
-    pe = new_params_row(params)
     rows = np.empty(_LANES, dtype=np.int64)
     ok = True
     e = 0
     while e < state.shape[0]:
         n = 0
         while n < _LANES and e < state.shape[0]:
-            for c in range(pe.size):
-                pe[c] = params[e, c]
-            if command_from_action_row(action, e, level, pe, queue, 0):
-                wind_row(ta, world, e, rng, pe)
+            if command_from_action_row(action, e, level, params, e, queue, 0):
+                dynamics.load_params_lane(lw, n, params, e, dt)
+                dynamics.set_wind_lane(lw, n, wind_row(ta, world, e, rng))
                 lose_action_row(ta, e, rng, queue, past)
-                board_lane(lw, n, state, e, queue, past, delay[e])
-                dynamics.load_params_lane(lw, n, pe, dt)
+                dynamics.load_state_lane(lw, n, state, e)
+                board_lane(lw, n, e, queue, past, delay[e])
                 rows[n] = e
                 n += 1
             else:
