@@ -103,23 +103,37 @@ class TrainResult:
     reached_target: bool
 
 
+def _write_yaml(path: Path, data: dict) -> None:
+    policy_io.atomic_write_text(path, yaml.dump(data, Dumper=_YAML_DUMPER, sort_keys=False))
+
+
+def _write_log(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=LOG_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    policy_io.atomic_write_text(path, buf.getvalue())
+
+
 class _FileWriter:
     """Writes files on one background thread, in the order given, each atomically
-    (policy.atomic_write_text: a temporary file, fsync, rename), so that the disk's fsync waits
-    (a few ms each, two per checkpoint) overlap the next iterations instead of stalling them.
-    flush() waits for every write so far and raises the first error."""
+    (policy.atomic_write_text: a temporary file, fsync, rename; or a writer of its own that is
+    atomic, such as save_traces), so that the disk's fsync waits (a few ms each, two per
+    checkpoint) and the trace file's packing (about 6 ms) overlap the next iterations instead of
+    stalling them. flush() waits for every write so far and raises the first error."""
 
     def __init__(self) -> None:
         self._queue: queue.Queue = queue.Queue()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
 
-    def write(self, path: Path, text: str) -> None:
+    def call(self, writer: Callable[..., None], *args) -> None:
+        """writer(*args) on the thread, after the writes before it (args must not change since)."""
         self._raise()
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="arsquad-run-writer", daemon=True)
             self._thread.start()
-        self._queue.put((path, text))
+        self._queue.put((writer, args))
 
     def flush(self) -> None:
         """Wait for every write so far (the thread then ends; a later write starts another)."""
@@ -139,10 +153,10 @@ class _FileWriter:
             item = self._queue.get()
             if item is None:
                 return
-            path, text = item
+            writer, args = item
             try:
                 if self._error is None:  # after a failure, the later files are not written
-                    policy_io.atomic_write_text(path, text)
+                    writer(*args)
             except BaseException as e:  # noqa: BLE001 - handed to the trainer's thread by flush()
                 self._error = e
 
@@ -196,8 +210,8 @@ class Trainer:
             "rng_state": s.rng_state,
             "last_eval": self.last_eval,
         }
-        self._writer.write(self.run_dir / "checkpoint.yaml", yaml.dump(data, Dumper=_YAML_DUMPER, sort_keys=False))
-        self._write_log()
+        self._writer.call(_write_yaml, self.run_dir / "checkpoint.yaml", data)
+        self._writer.call(_write_log, self.run_dir / "log.csv", list(self.rows))
 
     def _load_checkpoint(self, path: Path) -> None:
         data = yaml.safe_load(path.read_text())
@@ -225,13 +239,6 @@ class Trainer:
         started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
         sessions.append({"from_iteration": self.state.iteration, **info, "started_utc": started})
         policy_io.atomic_write_text(path, yaml.safe_dump({"sessions": sessions}, sort_keys=False))
-
-    def _write_log(self) -> None:
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=LOG_COLUMNS, lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(self.rows)
-        self._writer.write(self.run_dir / "log.csv", buf.getvalue())
 
     # ---- training -----------------------------------------------------------------------------
     def _session_s(self) -> float:
@@ -265,7 +272,7 @@ class Trainer:
         summary["seed"] = ev.seed
         summary["best_episode"] = result.best
         if result.result.traces:
-            save_traces(self.run_dir / "traces" / f"eval_{self.state.iteration:04d}.npz", result.result.traces)
+            self._writer.call(save_traces, self.run_dir / "traces" / f"eval_{self.state.iteration:04d}.npz", result.result.traces)
         self.last_eval = summary
         return summary
 

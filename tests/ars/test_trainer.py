@@ -95,21 +95,22 @@ def test_short_real_training_reaches_hover_success_on_x500(tmp_path):
 
 
 def test_run_folder_writes_keep_their_order_and_a_failed_write_is_raised(tmp_path):
-    """Checkpoints are written on a background thread: in order, on disk by flush(), and a write
-    that fails is raised there (the writes after it are not made)."""
+    """Checkpoints, the log and the trace files are written on a background thread: in order, on
+    disk by flush(), and a write that fails is raised there (the writes after it are not made)."""
+    from arsquad.ars.policy import atomic_write_text
     from arsquad.ars.trainer import _FileWriter
 
     w = _FileWriter()
     for i in range(50):
-        w.write(tmp_path / "a.txt", str(i))
+        w.call(atomic_write_text, tmp_path / "a.txt", str(i))
     w.flush()
     assert (tmp_path / "a.txt").read_text() == "49"
     (tmp_path / "file").write_text("x")
-    w.write(tmp_path / "file" / "b.txt", "its folder is a file")
-    w.write(tmp_path / "c.txt", "after the failure")
+    w.call(atomic_write_text, tmp_path / "file" / "b.txt", "its folder is a file")
+    w.call(atomic_write_text, tmp_path / "c.txt", "after the failure")
     with pytest.raises(OSError):
         w.flush()
     assert not (tmp_path / "c.txt").exists()
-    w.write(tmp_path / "d.txt", "again")
+    w.call(atomic_write_text, tmp_path / "d.txt", "again")
     w.flush()
     assert (tmp_path / "d.txt").read_text() == "again"
