@@ -76,7 +76,6 @@ _S_VEL = S.VEL
 _S_VEL0 = S.VEL0
 _NC = S.N_CONTINUOUS
 _NB = S.ROTORS0  # the rigid body: position, velocity, quaternion, body rates (what RK4 advances)
-_INV_TWO_PI = 1.0 / (2.0 * math.pi)  # rad/s -> rev/s
 _PARALLEL_MIN_BATCH = 512  # below this, handing one control step to threads costs more than it saves
 _P_SIZE = P.SIZE
 
@@ -92,7 +91,7 @@ Lanes = namedtuple("Lanes", [
     "cmd",  # (4) the command held over this physics step
     "p",  # (P.SIZE) the vehicle parameters (kernel_array layout, the wind included)
     "decay",  # (2) the motor lag's decays over half a physics step, rise and fall (lag_decays)
-    "inv",  # (4) 1 / mass, 1 / Ixx, 1 / Iyy, 1 / Izz
+    "inv_mass",  # (1) 1 / mass
     "k1", "k2", "k3", "k4", "tmp",  # (_NC) RK4 stage derivatives and stage state
     "wcmd", "half", "end",  # (4) rotor speed commands, lagged speeds at dt/2 and dt
     "alpha", "torque", "yaw",  # (3, 4, 4) the rate controller's angular accelerations and rotor shares
@@ -159,10 +158,10 @@ def _derivative_lanes(L, xs, ds, n, advance):
                 c1 = L.p[(_P_CT_POLY0 + 1) * _LN + l]
                 c2 = L.p[(_P_CT_POLY0 + 2) * _LN + l]
                 inflow = vbz + (wx * ry - wy * rx)
-                n_rev_s = w_r * _INV_TWO_PI
+                n_rev_s = w_r / (2 * math.pi)
                 j = inflow / (n_rev_s * L.p[_P_PROP_D * _LN + l])
                 ct = max(c0 + c1 * j + c2 * j * j, 0.0)
-                scaled = t_i * (ct * (1.0 / c0))
+                scaled = t_i * (ct / c0)
                 on = L.p[_P_ADVANCE_RATIO_MODEL * _LN + l] > 0.5 and inflow > 0.0 and n_rev_s > 1e-9
                 t_i = scaled if on else t_i
             thrust += t_i
@@ -173,7 +172,7 @@ def _derivative_lanes(L, xs, ds, n, advance):
         fbx = -L.p[_P_DRAG0 * _LN + l] * abs(vbx) * vbx
         fby = -L.p[(_P_DRAG0 + 1) * _LN + l] * abs(vby) * vby
         fbz = thrust - L.p[(_P_DRAG0 + 2) * _LN + l] * abs(vbz) * vbz
-        inv_mass = L.inv[l]
+        inv_mass = L.inv_mass[l]
         ixx = L.p[_P_INERTIA0 * _LN + l]
         iyy = L.p[(_P_INERTIA0 + 1) * _LN + l]
         izz = L.p[(_P_INERTIA0 + 2) * _LN + l]
@@ -189,9 +188,9 @@ def _derivative_lanes(L, xs, ds, n, advance):
         ds[(_S_QUAT0 + 2) * _LN + l] = 0.5 * (qw * wy - qx * wz + qz * wx)
         ds[(_S_QUAT0 + 3) * _LN + l] = 0.5 * (qw * wz + qx * wy - qy * wx)
         # Euler's equations: J w_dot = tau - w x (J w)
-        ds[_S_RATES0 * _LN + l] = (tau_x - (wy * izz * wz - wz * iyy * wy)) * L.inv[1 * _LN + l]
-        ds[(_S_RATES0 + 1) * _LN + l] = (tau_y - (wz * ixx * wx - wx * izz * wz)) * L.inv[2 * _LN + l]
-        ds[(_S_RATES0 + 2) * _LN + l] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) * L.inv[3 * _LN + l]
+        ds[_S_RATES0 * _LN + l] = (tau_x - (wy * izz * wz - wz * iyy * wy)) / ixx
+        ds[(_S_RATES0 + 1) * _LN + l] = (tau_y - (wz * ixx * wx - wx * izz * wz)) / iyy
+        ds[(_S_RATES0 + 2) * _LN + l] = (tau_z - (wx * iyy * wy - wy * ixx * wx)) / izz
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -305,10 +304,8 @@ def advance_lanes(L, n, level, dt, n_steps):
     into lanes (load_state_lane, load_params_lane, command_lane) and runs this."""
     advance = False
     for l in range(n):
-        # constant over the call: the divisions of every RK4 stage become multiplications
-        L.inv[l] = 1.0 / L.p[_P_MASS * _LN + l]
-        for a in range(3):
-            L.inv[(1 + a) * _LN + l] = 1.0 / L.p[(_P_INERTIA0 + a) * _LN + l]
+        # constant over the call (and the very value each RK4 stage divided out before)
+        L.inv_mass[l] = 1.0 / L.p[_P_MASS * _LN + l]
         advance = advance or L.p[_P_ADVANCE_RATIO_MODEL * _LN + l] > 0.5
     for _ in range(n_steps):
         if level == CTBR:
@@ -366,11 +363,11 @@ def advance_lanes(L, n, level, dt, n_steps):
             q1 = L.st[(_S_QUAT0 + 1) * _LN + l]
             q2 = L.st[(_S_QUAT0 + 2) * _LN + l]
             q3 = L.st[(_S_QUAT0 + 3) * _LN + l]
-            inv_norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-            L.st[_S_QUAT0 * _LN + l] = q0 if crashed else q0 * inv_norm
-            L.st[(_S_QUAT0 + 1) * _LN + l] = q1 if crashed else q1 * inv_norm
-            L.st[(_S_QUAT0 + 2) * _LN + l] = q2 if crashed else q2 * inv_norm
-            L.st[(_S_QUAT0 + 3) * _LN + l] = q3 if crashed else q3 * inv_norm
+            norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+            L.st[_S_QUAT0 * _LN + l] = q0 if crashed else q0 / norm
+            L.st[(_S_QUAT0 + 1) * _LN + l] = q1 if crashed else q1 / norm
+            L.st[(_S_QUAT0 + 2) * _LN + l] = q2 if crashed else q2 / norm
+            L.st[(_S_QUAT0 + 3) * _LN + l] = q3 if crashed else q3 / norm
         for l in range(n):
             if L.st[(_S_POS0 + 2) * _LN + l] < 0.0:
                 _ground_contact_lane(L, l)
@@ -380,7 +377,7 @@ def advance_lanes(L, n, level, dt, n_steps):
 def new_lanes(queue_commands):
     """The Lanes of advance_lanes, with room for queue_commands commands per lane; one per thread."""
     z = np.zeros
-    return Lanes(z(_S_SIZE * _LN), z(4 * _LN), z(_P_SIZE * _LN), z(2 * _LN), z(4 * _LN), z(_NC * _LN), z(_NC * _LN),
+    return Lanes(z(_S_SIZE * _LN), z(4 * _LN), z(_P_SIZE * _LN), z(2 * _LN), z(_LN), z(_NC * _LN), z(_NC * _LN),
                  z(_NC * _LN), z(_NC * _LN), z(_NC * _LN), z(4 * _LN), z(4 * _LN), z(4 * _LN), z(3 * _LN), z(4 * _LN),
                  z(4 * _LN), z(_LN), z(4 * queue_commands * _LN))  # fmt: skip
 
