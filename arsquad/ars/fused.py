@@ -123,9 +123,7 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
             e = lane_e[lane]
             if e < 0:
                 continue
-            dynamics.store_state_lane(lw, lane, state, e)
-            reward = kernels.task_step_row(ta, state, e, mem, obs, lane, fl)
-            kernels.sense_row(ta, obs, lane, hist, world, e, rng, seen, lane)
+            reward = kernels.land_row(ta, lw, lane, state, e, mem, obs, lane, hist, world, rng, seen, lane, fl)
             lane_total[lane] += reward
             t = lane_t[lane]
             lane_t[lane] = t + 1

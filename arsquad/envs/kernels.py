@@ -176,20 +176,14 @@ def step_block(state, past, delay, mem, params, world, rng, hist, autoreset, ahe
                 info_row(state, e, mem, control_dt, info)
             else:
                 command_from_action_row(action, e, level, params, e, queue, 0)
-                dynamics.load_params_lane(lw, m, params, e, dt)
-                dynamics.set_wind_lane(lw, m, kernels.wind_row(ta, world, e, rng))
-                kernels.lose_action_row(ta, e, rng, queue, past)
-                dynamics.load_state_lane(lw, m, state, e)
-                kernels.board_lane(lw, m, e, queue, past, delay[e])
+                kernels.board_row(ta, lw, m, state, e, queue, past, delay[e], params, world, rng, dt)
                 rows[m] = e
                 m += 1
             e += 1
         kernels.fly_lanes(lw, m, past.shape[1], level, dt, k)
         for lane in range(m):
             r = rows[lane]
-            dynamics.store_state_lane(lw, lane, state, r)
-            reward[r] = kernels.task_step_row(ta, state, r, mem, obs, 0, fl)
-            kernels.sense_row(ta, obs, 0, hist, world, r, rng, seen, 0)
+            reward[r] = kernels.land_row(ta, lw, lane, state, r, mem, obs, 0, hist, world, rng, seen, 0, fl)
             crashed, out = fl[_F_CRASHED] > 0.5, fl[_F_OUT] > 0.5
             ended = crashed or out or fl[_F_TRUNCATED] > 0.5
             terminated[r] = crashed or out

@@ -431,6 +431,29 @@ def task_step_row(ta, st, e, mem, obs, o, flags):
     return reward
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def board_row(ta, L, l, state, e, queue, past, delay, params, world, rng, dt):
+    """Row e's control step up to its physics, into lane l (its command already in queue[0]):
+    its vehicle parameters and state, the wind (wind_row), the link's loss (lose_action_row) and
+    the command queue (board_lane)."""
+    dynamics.load_params_lane(L, l, params, e, dt)
+    dynamics.set_wind_lane(L, l, wind_row(ta, world, e, rng))
+    lose_action_row(ta, e, rng, queue, past)
+    dynamics.load_state_lane(L, l, state, e)
+    board_lane(L, l, e, queue, past, delay)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def land_row(ta, L, l, state, e, mem, obs, o, hist, world, rng, seen, so, flags):
+    """Row e's control step after the physics of lane l: its state back, the task (task_step_row,
+    the true observation into obs[o]) and what the policy sees next (sense_row, into seen[so]).
+    Returns the reward; flags as task_step_row's."""
+    dynamics.store_state_lane(L, l, state, e)
+    reward = task_step_row(ta, state, e, mem, obs, o, flags)
+    sense_row(ta, obs, o, hist, world, e, rng, seen, so)
+    return reward
+
+
 @numba.njit(cache=True, error_model="numpy", nogil=True)
 def control_step(state, past, delay, mem, params, world, rng, hist, action, obs, sensed, reward, flags, level, dt, k, ta):
     """One control step of N episodes in place: normalised actions (N, 4) -> commands -> the
@@ -448,11 +471,7 @@ def control_step(state, past, delay, mem, params, world, rng, hist, action, obs,
         n = 0
         while n < _LANES and e < state.shape[0]:
             if command_from_action_row(action, e, level, params, e, queue, 0):
-                dynamics.load_params_lane(lw, n, params, e, dt)
-                dynamics.set_wind_lane(lw, n, wind_row(ta, world, e, rng))
-                lose_action_row(ta, e, rng, queue, past)
-                dynamics.load_state_lane(lw, n, state, e)
-                board_lane(lw, n, e, queue, past, delay[e])
+                board_row(ta, lw, n, state, e, queue, past, delay[e], params, world, rng, dt)
                 rows[n] = e
                 n += 1
             else:
@@ -461,9 +480,7 @@ def control_step(state, past, delay, mem, params, world, rng, hist, action, obs,
         fly_lanes(lw, n, past.shape[1], level, dt, k)
         for l in range(n):
             r = rows[l]
-            dynamics.store_state_lane(lw, l, state, r)
-            reward[r] = task_step_row(ta, state, r, mem, obs, r, fl)
-            sense_row(ta, obs, r, hist, world, r, rng, sensed, r)
+            reward[r] = land_row(ta, lw, l, state, r, mem, obs, r, hist, world, rng, sensed, r, fl)
             for c in range(F_SIZE):
                 flags[r, c] = fl[c]
     return ok
