@@ -103,10 +103,9 @@ Lanes = namedtuple("Lanes", [
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _derivative_lanes(L, xs, ds, n, advance):
     """Time derivative ds (the rigid body's _NB rows) of lanes 0 .. n - 1 of L in the continuous
-    state xs (L.st, or the stage state L.tmp). Rotor
-    speeds are inputs here: the motor lag is integrated exactly by the caller, so they have no
-    derivative. advance: some lane flies the advance-ratio propeller (each lane still follows
-    its own parameter)."""
+    state xs (L.st, or the stage state L.tmp). Rotor speeds are inputs here: the motor lag is
+    integrated exactly by the caller, so they have no derivative. advance: some lane flies the
+    advance-ratio propeller (each lane still follows its own parameter)."""
     for l in range(n):
         qw = xs[_S_QUAT0 * _LN + l]
         qx = xs[(_S_QUAT0 + 1) * _LN + l]
@@ -217,7 +216,7 @@ def _rate_controller_lane(L, l, dt):
         L.st[(_S_RATE_INT0 + a) * _LN + l] = integ
         accel_meas = (rate - L.st[(_S_PREV_RATES0 + a) * _LN + l]) / dt  # derivative on measurement, as PX4
         L.st[(_S_PREV_RATES0 + a) * _LN + l] = rate
-        L.alpha[(a) * _LN + l] = (L.p[(_P_RATE_P0 + a) * _LN + l] * err
+        L.alpha[a * _LN + l] = (L.p[(_P_RATE_P0 + a) * _LN + l] * err
                                         + L.p[(_P_RATE_I0 + a) * _LN + l] * integ
                                         - L.p[(_P_RATE_D0 + a) * _LN + l] * accel_meas)  # fmt: skip
     t_total = L.p[_P_T_MAX_TOTAL * _LN + l]
@@ -231,9 +230,9 @@ def _rate_controller_lane(L, l, dt):
         rp = 0.0
         for a in range(2):
             rp += (L.p[(_P_MIXER0 + 4 * i + 1 + a) * _LN + l] * L.p[(_P_CTRL_INERTIA0 + a) * _LN + l]
-                   * L.alpha[(a) * _LN + l])  # fmt: skip
-        L.torque[(i) * _LN + l] = rp
-        L.yaw[(i) * _LN + l] = (L.p[(_P_MIXER0 + 4 * i + 3) * _LN + l]
+                   * L.alpha[a * _LN + l])  # fmt: skip
+        L.torque[i * _LN + l] = rp
+        L.yaw[i * _LN + l] = (L.p[(_P_MIXER0 + 4 * i + 3) * _LN + l]
                                       * L.p[(_P_CTRL_INERTIA0 + 2) * _LN + l] * L.alpha[2 * _LN + l])  # fmt: skip
     t0, t1 = L.torque[l], L.torque[1 * _LN + l]
     t2, t3 = L.torque[2 * _LN + l], L.torque[3 * _LN + l]
@@ -242,23 +241,23 @@ def _rate_controller_lane(L, l, dt):
     if hi - lo > t_max:
         scale = t_max / (hi - lo)
         for i in range(4):
-            L.torque[(i) * _LN + l] *= scale
+            L.torque[i * _LN + l] *= scale
         lo *= scale
         hi *= scale
     base = collective_n / 4  # M^-1's first column is 1/4: VehicleParams requires centred rotors, sum(spin) = 0
     base = min(max(base, -lo), t_max - hi)
     yaw_scale = 1.0
     for i in range(4):
-        torque, yaw = L.torque[(i) * _LN + l], L.yaw[(i) * _LN + l]
+        torque, yaw = L.torque[i * _LN + l], L.yaw[i * _LN + l]
         room = t_max - (base + torque) if yaw > 0.0 else base + torque
         need = abs(yaw)
         if need > room:
             yaw_scale = min(yaw_scale, max(room, 0.0) / need)
     k = L.p[_P_K_THRUST * _LN + l]
     for i in range(4):
-        torque = L.torque[(i) * _LN + l] + yaw_scale * L.yaw[(i) * _LN + l]
+        torque = L.torque[i * _LN + l] + yaw_scale * L.yaw[i * _LN + l]
         t_i = min(max(base + torque, 0.0), t_max)
-        L.wcmd[(i) * _LN + l] = math.sqrt(t_i / k)
+        L.wcmd[i * _LN + l] = math.sqrt(t_i / k)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -316,48 +315,48 @@ def advance_lanes(L, n, level, dt, n_steps):
             for l in range(n):
                 w_max = L.p[_P_W_MAX * _LN + l]
                 for i in range(4):
-                    L.wcmd[(i) * _LN + l] = min(max(L.cmd[(i) * _LN + l], 0.0), 1.0) * w_max
+                    L.wcmd[i * _LN + l] = min(max(L.cmd[i * _LN + l], 0.0), 1.0) * w_max
         # first-order motor lag, exact for a command held over the step:
         # w(t) = w_cmd + (w0 - w_cmd) exp(-t / tau), tau the rise or fall constant (0: a jump)
         for l in range(n):
             crashed = L.st[_S_CRASHED * _LN + l] > 0.5
             for i in range(4):
                 w0 = L.st[(_S_ROTORS0 + i) * _LN + l]
-                w_cmd = L.wcmd[(i) * _LN + l]
+                w_cmd = L.wcmd[i * _LN + l]
                 rising = w_cmd > w0
                 tau = L.p[_P_TAU_UP * _LN + l] if rising else L.p[_P_TAU_DOWN * _LN + l]
-                decay_half = L.decay[l] if rising else L.decay[1 * _LN + l]
+                decay_half = L.decay[l] if rising else L.decay[_LN + l]
                 # a crashed vehicle has its motors cut (and stays put: its state is kept below)
                 L.st[(_S_ROTORS0 + i) * _LN + l] = 0.0 if crashed else (w0 if tau > 0.0 else w_cmd)
-                L.half[(i) * _LN + l] = w_cmd + (w0 - w_cmd) * decay_half
-                L.end[(i) * _LN + l] = w_cmd + (w0 - w_cmd) * decay_half * decay_half
+                L.half[i * _LN + l] = w_cmd + (w0 - w_cmd) * decay_half
+                L.end[i * _LN + l] = w_cmd + (w0 - w_cmd) * decay_half * decay_half
         # RK4 over the rigid body (the first _NB rows), the rotor speeds of each stage taken from
         # the exact lag
         _stage_derivative(L, L.st, L.k1, n, advance)
         for l in range(n):
             for j in range(_NB):
-                L.tmp[(j) * _LN + l] = L.st[(j) * _LN + l] + 0.5 * dt * L.k1[(j) * _LN + l]
+                L.tmp[j * _LN + l] = L.st[j * _LN + l] + 0.5 * dt * L.k1[j * _LN + l]
             for i in range(4):
-                L.tmp[(_S_ROTORS0 + i) * _LN + l] = L.half[(i) * _LN + l]
+                L.tmp[(_S_ROTORS0 + i) * _LN + l] = L.half[i * _LN + l]
         _stage_derivative(L, L.tmp, L.k2, n, advance)
         for l in range(n):
             for j in range(_NB):
-                L.tmp[(j) * _LN + l] = L.st[(j) * _LN + l] + 0.5 * dt * L.k2[(j) * _LN + l]
+                L.tmp[j * _LN + l] = L.st[j * _LN + l] + 0.5 * dt * L.k2[j * _LN + l]
         _stage_derivative(L, L.tmp, L.k3, n, advance)
         for l in range(n):
             for j in range(_NB):
-                L.tmp[(j) * _LN + l] = L.st[(j) * _LN + l] + dt * L.k3[(j) * _LN + l]
+                L.tmp[j * _LN + l] = L.st[j * _LN + l] + dt * L.k3[j * _LN + l]
             for i in range(4):
-                L.tmp[(_S_ROTORS0 + i) * _LN + l] = L.end[(i) * _LN + l]
+                L.tmp[(_S_ROTORS0 + i) * _LN + l] = L.end[i * _LN + l]
         _stage_derivative(L, L.tmp, L.k4, n, advance)
         for l in range(n):
             crashed = L.st[_S_CRASHED * _LN + l] > 0.5
             for j in range(_NB):
-                x = L.st[(j) * _LN + l]
-                k_sum = L.k1[(j) * _LN + l] + 2 * L.k2[(j) * _LN + l] + 2 * L.k3[(j) * _LN + l] + L.k4[(j) * _LN + l]
-                L.st[(j) * _LN + l] = x if crashed else x + dt / 6.0 * k_sum
+                x = L.st[j * _LN + l]
+                k_sum = L.k1[j * _LN + l] + 2 * L.k2[j * _LN + l] + 2 * L.k3[j * _LN + l] + L.k4[j * _LN + l]
+                L.st[j * _LN + l] = x if crashed else x + dt / 6.0 * k_sum
             for i in range(4):
-                w_end = L.end[(i) * _LN + l]
+                w_end = L.end[i * _LN + l]
                 L.st[(_S_ROTORS0 + i) * _LN + l] = 0.0 if crashed else w_end
             q0 = L.st[_S_QUAT0 * _LN + l]
             q1 = L.st[(_S_QUAT0 + 1) * _LN + l]
