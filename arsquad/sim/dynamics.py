@@ -217,8 +217,8 @@ def _rate_controller_lane(L, l, dt):
         accel_meas = (rate - L.st[(_S_PREV_RATES0 + a) * _LN + l]) / dt  # derivative on measurement, as PX4
         L.st[(_S_PREV_RATES0 + a) * _LN + l] = rate
         L.alpha[a * _LN + l] = (L.p[(_P_RATE_P0 + a) * _LN + l] * err
-                                        + L.p[(_P_RATE_I0 + a) * _LN + l] * integ
-                                        - L.p[(_P_RATE_D0 + a) * _LN + l] * accel_meas)  # fmt: skip
+                                + L.p[(_P_RATE_I0 + a) * _LN + l] * integ
+                                - L.p[(_P_RATE_D0 + a) * _LN + l] * accel_meas)  # fmt: skip
     t_total = L.p[_P_T_MAX_TOTAL * _LN + l]
     collective_n = min(max(L.cmd[l], 0.0), 1.0) * t_total
     t_max = t_total / 4
@@ -233,7 +233,7 @@ def _rate_controller_lane(L, l, dt):
                    * L.alpha[a * _LN + l])  # fmt: skip
         L.torque[i * _LN + l] = rp
         L.yaw[i * _LN + l] = (L.p[(_P_MIXER0 + 4 * i + 3) * _LN + l]
-                                      * L.p[(_P_CTRL_INERTIA0 + 2) * _LN + l] * L.alpha[2 * _LN + l])  # fmt: skip
+                              * L.p[(_P_CTRL_INERTIA0 + 2) * _LN + l] * L.alpha[2 * _LN + l])  # fmt: skip
     t0, t1 = L.torque[l], L.torque[1 * _LN + l]
     t2, t3 = L.torque[2 * _LN + l], L.torque[3 * _LN + l]
     lo = min(min(t0, t1), min(t2, t3))
