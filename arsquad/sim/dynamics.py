@@ -91,7 +91,7 @@ Lanes = namedtuple("Lanes", [
     "cmd",  # (4) the command held over this physics step
     "p",  # (P.SIZE) the vehicle parameters (kernel_array layout, the wind included)
     "decay",  # (2) the motor lag's decays over half a physics step, rise and fall (lag_decays)
-    "inv_mass",  # (1) 1 / mass
+    "inv_mass",  # (1) 1 / mass (load_params_lane)
     "k1", "k2", "k3", "k4", "tmp",  # (_NC) RK4 stage derivatives and stage state
     "wcmd", "half", "end",  # (4) rotor speed commands, lagged speeds at dt/2 and dt
     "alpha", "torque", "yaw",  # (3, 4, 4) the rate controller's angular accelerations and rotor shares
@@ -303,8 +303,6 @@ def advance_lanes(L, n, level, dt, n_steps):
     into lanes (load_state_lane, load_params_lane, command_lane) and runs this."""
     advance = False
     for l in range(n):
-        # constant over the call (and the very value each RK4 stage divided out before)
-        L.inv_mass[l] = 1.0 / L.p[_P_MASS * _LN + l]
         advance = advance or L.p[_P_ADVANCE_RATIO_MODEL * _LN + l] > 0.5
     for _ in range(n_steps):
         if level == CTBR:
@@ -397,10 +395,12 @@ def store_state_lane(L, l, st, e):
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def load_params_lane(L, l, params, e, dt):
-    """The vehicle parameter row params[e] (kernel_array layout) into lane l, and its lag decays
-    for dt."""
+    """The vehicle parameter row params[e] (kernel_array layout) into lane l, with what is
+    constant for it: 1 / mass (the very value each RK4 stage divided out before) and its lag
+    decays for dt."""
     for c in range(_P_SIZE):
         L.p[c * _LN + l] = params[e, c]
+    L.inv_mass[l] = 1.0 / params[e, _P_MASS]
     up, down = lag_decays(params[e, _P_TAU_UP], params[e, _P_TAU_DOWN], dt)
     L.decay[l] = up
     L.decay[_LN + l] = down
