@@ -22,6 +22,7 @@ import numpy as np
 
 from arsquad.ars.normalizer import StatAccumulator
 from arsquad.sim import dynamics
+from arsquad.sim.borrow import borrow, hold
 from arsquad.sim.control import command_from_action_row
 from arsquad.sim.layout import S
 from arsquad.tasks import kernels
@@ -59,16 +60,18 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
     start), actions and rewards into tr_*[j]. dynamics.LANES episodes fly side by side, and a
     lane whose episode ended takes the next one. Returns -1, or a row whose action was not
     finite."""
-    lw = kernels.new_lanes(past)
-    queue = kernels.new_queue(past)
-    obs = np.empty((_LANES, _OBS))
-    seen = np.empty((_LANES, _OBS))
-    acts = np.empty((_LANES, 4))
-    z = np.empty(_OBS)
-    fl = np.zeros(_F_SIZE)
-    lane_e = np.full(_LANES, -1, dtype=np.int64)  # the episode each lane flies (-1: none)
-    lane_total = np.zeros(_LANES)
-    lane_t = np.zeros(_LANES, dtype=np.int64)  # its control steps so far
+    # every array borrowed (sim.borrow): no reference counting in the loops
+    (state, past, delay, mem, params, world, rng, hist, sensed, policy_of, trace_slot, record, returns, steps, flags,
+     rms, final_err, weights, offset, mean, inv_std, ta, tr_state, tr_action, tr_reward) = borrow(
+        (state, past, delay, mem, params, world, rng, hist, sensed, policy_of, trace_slot, record, returns, steps,
+         flags, rms, final_err, weights, offset, mean, inv_std, ta, tr_state, tr_action, tr_reward))  # fmt: skip
+    lanes = kernels.new_lanes(past)
+    work = (kernels.new_queue(past), np.empty((_LANES, _OBS)), np.empty((_LANES, _OBS)), np.empty((_LANES, 4)),
+            np.empty(_OBS), np.zeros(_F_SIZE), np.zeros(_LANES))  # fmt: skip
+    lanes_i = (np.full(_LANES, -1, dtype=np.int64), np.zeros(_LANES, dtype=np.int64))
+    lw = borrow(lanes)  # the owners (lanes, work, lanes_i) are held to the end
+    queue, obs, seen, acts, z, fl, lane_total = borrow(work)  # lane_total: each lane's return so far
+    lane_e, lane_t = borrow(lanes_i)  # the episode each lane flies (-1: none), its control steps so far
     max_steps = int(ta[_T_MAX_STEPS])
     keep_obs = record.shape[1] > 0
     n_obs = weights.shape[2]
@@ -114,6 +117,7 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
                 v = offset[i] + acc
                 acts[lane, i] = min(max(v, -1.0), 1.0) if math.isfinite(v) else v
             if not command_from_action_row(acts, lane, level, params, e, queue, 0):
+                hold((lanes, work, lanes_i))
                 return e
             dynamics.set_wind_lane(lw, lane, kernels.wind_row(ta, world, e, rng))
             kernels.lose_action_row(ta, e, rng, queue, past)
@@ -142,6 +146,7 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
                 rms[e] = math.sqrt(mem[e, _M_SQ_SUM] / mem[e, _M_SQ_COUNT])
                 final_err[e] = math.sqrt(obs[lane, 0] * obs[lane, 0] + obs[lane, 1] * obs[lane, 1] + obs[lane, 2] * obs[lane, 2])
                 lane_e[lane] = -1
+    hold((lanes, work, lanes_i))
     return -1
 
 

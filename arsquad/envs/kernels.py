@@ -16,6 +16,7 @@ import numba
 import numpy as np
 
 from arsquad.sim import dynamics, kernel_cache
+from arsquad.sim.borrow import borrow, hold
 from arsquad.sim.control import command_from_action_row
 from arsquad.sim.layout import S
 from arsquad.tasks import kernels
@@ -131,12 +132,19 @@ def step_block(state, past, delay, mem, params, world, rng, hist, autoreset, ahe
         code = check_step(action, autoreset, ahead_pos, ahead_state.shape[1])
         if code != 0:
             return code
-    lw = kernels.new_lanes(past)
-    queue = kernels.new_queue(past)
-    obs = np.empty((1, _OBS))
-    seen = np.empty((1, _OBS))
-    fl = np.zeros(_F_SIZE)
-    rows = np.empty(dynamics.LANES, dtype=np.int64)
+    # every array borrowed (sim.borrow): no reference counting in the loops
+    (state, past, delay, mem, params, world, rng, hist, autoreset, ahead_pos, ahead_state, ahead_mem, ahead_delay,
+     ahead_params, ahead_world, ahead_rng, ahead_hist, ahead_obs, action, obs32, reward, terminated, truncated, info,
+     flags, ta, hover_cmd, low, high) = borrow(
+        (state, past, delay, mem, params, world, rng, hist, autoreset, ahead_pos, ahead_state, ahead_mem, ahead_delay,
+         ahead_params, ahead_world, ahead_rng, ahead_hist, ahead_obs, action, obs32, reward, terminated, truncated,
+         info, flags, ta, hover_cmd, low, high))  # fmt: skip
+    lanes = kernels.new_lanes(past)
+    work = (kernels.new_queue(past), np.empty((1, _OBS)), np.empty((1, _OBS)), np.zeros(_F_SIZE))
+    rows_owner = np.empty(dynamics.LANES, dtype=np.int64)
+    lw = borrow(lanes)  # the owners (lanes, work, rows_owner) are held to the end
+    queue, obs, seen, fl = borrow(work)
+    rows = borrow(rows_owner)
     counts = 0
     e = 0
     while e < n:
@@ -197,6 +205,7 @@ def step_block(state, past, delay, mem, params, world, rng, hist, autoreset, ahe
             counts += 1 + (ENDED if ended else 0)
             clip_row_to_float32(seen, 0, low, high, obs32, r)
             info_row(state, r, mem, control_dt, info)
+    hold((lanes, work, rows_owner))
     return counts
 
 

@@ -27,8 +27,9 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-from arsquad.sim.layout import CONTROL_LEVELS, CTBR, P, S
 from arsquad.sim import kernel_cache
+from arsquad.sim.borrow import borrow, hold
+from arsquad.sim.layout import CONTROL_LEVELS, CTBR, P, S
 from arsquad.sim.vehicle import VehicleParams
 
 kernel_cache.guard()  # before anything is compiled: drop a cache that no longer matches
@@ -419,7 +420,9 @@ def _simulate(state, command, params, level, dt, n_steps):
     """Advance every row of `state` in place, LANES rows at a time, row e with the parameters
     params[e] (N rows), or all with params[0] (one row); releases the GIL so threads can share
     a batch."""
-    lanes = new_lanes(0)
+    state, command, params = borrow((state, command, params))  # no reference counting in the loops (sim.borrow)
+    owner = new_lanes(0)
+    lanes = borrow(owner)
     own = params.shape[0] > 1
     if not own:
         for l in range(_LN):
@@ -434,6 +437,7 @@ def _simulate(state, command, params, level, dt, n_steps):
         advance_lanes(lanes, n, level, dt, n_steps)
         for l in range(n):
             store_state_lane(lanes, l, state, g + l)
+    hold(owner)
 
 
 _POOL: ThreadPoolExecutor | None = None

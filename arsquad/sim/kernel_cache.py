@@ -20,8 +20,8 @@ import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent
-# every module holding numba kernels (compiled with cache=True)
-KERNEL_MODULES = ("sim/dynamics.py", "sim/control.py", "tasks/kernels.py", "ars/fused.py", "envs/kernels.py")
+# every module holding numba kernels (compiled with cache=True) or code compiled into them (borrow's intrinsics)
+KERNEL_MODULES = ("sim/borrow.py", "sim/dynamics.py", "sim/control.py", "tasks/kernels.py", "ars/fused.py", "envs/kernels.py")
 STAMP_NAME = "arsquad-kernels.stamp"  # the fingerprint the cached entries were built for
 WARM_NAME = "arsquad-kernels.warm"  # written by the warm-up once every kernel is in the cache
 _checked = False

@@ -17,6 +17,7 @@ import numba
 import numpy as np
 
 from arsquad.sim import dynamics
+from arsquad.sim.borrow import borrow, hold
 from arsquad.sim.control import command_from_action_row
 from arsquad.sim.layout import P, S
 from arsquad.tasks.config import TaskConfig
@@ -461,10 +462,15 @@ def control_step(state, past, delay, mem, params, world, rng, hist, action, obs,
     dynamics.LANES episodes side by side) -> task -> the true observation obs[e] and the one the
     policy sees, sensed[e]. Returns False if an action was not finite (nothing of that row is
     changed)."""
-    lw = new_lanes(past)
-    queue = new_queue(past)
-    fl = np.zeros(F_SIZE)
-    rows = np.empty(_LANES, dtype=np.int64)
+    # every array borrowed (sim.borrow): no reference counting in the loops
+    state, past, delay, mem, params, world, rng, hist, action, obs, sensed, reward, flags, ta = borrow(
+        (state, past, delay, mem, params, world, rng, hist, action, obs, sensed, reward, flags, ta))
+    lanes = new_lanes(past)
+    work = (new_queue(past), np.zeros(F_SIZE))
+    rows_owner = np.empty(_LANES, dtype=np.int64)
+    lw = borrow(lanes)  # the owners (lanes, work, rows_owner) are held to the end
+    queue, fl = borrow(work)
+    rows = borrow(rows_owner)
     ok = True
     e = 0
     while e < state.shape[0]:
@@ -483,4 +489,5 @@ def control_step(state, past, delay, mem, params, world, rng, hist, action, obs,
             reward[r] = land_row(ta, lw, l, state, r, mem, obs, r, hist, world, rng, sensed, r, fl)
             for c in range(F_SIZE):
                 flags[r, c] = fl[c]
+    hold((lanes, work, rows_owner))
     return ok
