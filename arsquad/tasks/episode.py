@@ -24,9 +24,10 @@ from arsquad.tasks import core, kernels
 from arsquad.tasks.config import TaskConfig
 
 
-# a control step of fewer environments stays on one thread (tools/bench_sim.py --crossover
-# measures where two threads start to pay)
-PARALLEL_MIN_ENVS = 512
+# a control step of fewer environments stays on one thread: tools/bench_sim.py --crossover
+# measures where two threads start to pay (x500, 17 December 2026, borrowed kernels: one thread
+# 1.91 M env steps/s against 1.74 M on two at 512 envs, 2.01 M against 2.26 M at 1024)
+PARALLEL_MIN_ENVS = 1024
 
 
 @dataclass(frozen=True)

@@ -53,8 +53,9 @@ def _own_work_array(n):
     work = borrow(owner)
     total = 0.0
     for i in range(n):
+        churn = np.full(n, -1.0)  # arrays of the same size come and go: freed memory would be reused
         work[i] *= 2.0
-        total += work[i]
+        total += work[i] + churn[i] + 1.0
     hold(owner)  # owner lives to here, so work's memory does
     return total
 

@@ -48,10 +48,11 @@ import numpy as np
 import arsquad
 from arsquad import cli
 from arsquad.sim import kernel_cache
+from arsquad.tasks.episode import PARALLEL_MIN_ENVS
 out = tempfile.mkdtemp()
 cli.main(["train", "hover-x500-motors", "--iterations", "1", "--quiet", "--out", out + "/run"])
 cli.main(["eval", "hover-x500-ctbr", "--episodes", "8", "--randomize", "--json"])
-for n in (3, 600):  # one thread, and a batch split across threads
+for n in (3, PARALLEL_MIN_ENVS + 1):  # one thread, and a batch split across threads
     env = gym.make_vec("arsquad/Hover-v0", num_envs=n, vectorization_mode="vector_entry_point", vehicle="x500")
     env.reset(seed=0)
     for _ in range(3):
