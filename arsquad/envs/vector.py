@@ -25,6 +25,9 @@ from arsquad.tasks.kernels import M
 RESETS_AHEAD = 32  # starts an env prepares at once (see QuadVectorEnv._prepare_starts)
 # a step of fewer environments stays on one thread (tools/bench_sim.py --crossover)
 PARALLEL_MIN_ENVS = episode.PARALLEL_MIN_ENVS
+# the info block's state keys: (key, its `_key` mask's key, the block's column or columns)
+_STATE_MASK_KEYS = tuple((key, f"_{key}", col) for key, col in ek.STATE_KEYS)
+
 
 class QuadVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -129,17 +132,17 @@ class QuadVectorEnv(VectorEnv):
             a = np.ascontiguousarray(a)
         obs = np.empty((n, core.O.SIZE), dtype=np.float32)
         reward = np.empty(n)
-        done = np.empty((2, n), dtype=bool)  # terminated, truncated
+        terminated, truncated = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         info = np.empty((n, ek.I.SIZE))
         flags = np.empty((n, ek.B.SIZE), dtype=bool)
         threaded = n >= PARALLEL_MIN_ENVS and dynamics.thread_count() > 1
         while True:
             if not threaded:
-                code = ek.step_block(*self._rows, a, obs, reward, done[0], done[1], info, flags, False, *self._shared)
+                code = ek.step_block(*self._rows, a, obs, reward, terminated, truncated, info, flags, False, *self._shared)
             else:  # blocks of rows on threads: checked on the whole batch first, so no block fails
                 code = ek.check_step(a, self._autoreset, self._ahead_pos, RESETS_AHEAD)
                 if code == 0:
-                    rows = self._rows + (a, obs, reward, done[0], done[1], info, flags)
+                    rows = self._rows + (a, obs, reward, terminated, truncated, info, flags)
                     code = sum(dynamics.run_in_blocks(ek.step_block, n, PARALLEL_MIN_ENVS, rows, (True,) + self._shared))
             if code != ek.NEED_STARTS:
                 break
@@ -154,13 +157,15 @@ class QuadVectorEnv(VectorEnv):
             infos["out_of_bounds"], infos["_out_of_bounds"] = flags[:, ek.B.OUT], stepped.copy()
             if code >= ek.ENDED:
                 infos["success"], infos["_success"] = flags[:, ek.B.SUCCESS], flags[:, ek.B.ENDED]
-        return obs, reward, done[0], done[1], infos
+        return obs, reward, terminated, truncated, infos
 
     def _state_infos(self, info: np.ndarray) -> dict[str, Any]:
         """The true state under named keys (tasks.episode.state_info's), batched, each with its
         `_key` mask (all True), as SyncVectorEnv merges them."""
-        everyone = np.ones((len(ek.STATE_KEYS), self.num_envs), dtype=bool)
+        everyone = np.empty((len(_STATE_MASK_KEYS), self.num_envs), dtype=bool)
+        everyone.fill(True)  # (np.ones costs three times as much here: a few us of a step's 20-50)
         infos: dict[str, Any] = {}
-        for j, (key, col) in enumerate(ek.STATE_KEYS):
-            infos[key], infos[f"_{key}"] = info[:, col], everyone[j]
+        for (key, mask_key, col), mask in zip(_STATE_MASK_KEYS, everyone):
+            infos[key] = info[:, col]
+            infos[mask_key] = mask
         return infos
