@@ -119,9 +119,7 @@ def _rollout_block(state, past, delay, mem, params, world, rng, hist, sensed, po
             if not command_from_action_row(acts, lane, level, params, e, queue, 0):
                 hold((lanes, work, lanes_i))
                 return e
-            dynamics.set_wind_lane(lw, lane, kernels.wind_row(ta, world, e, rng))
-            kernels.lose_action_row(ta, e, rng, queue, past)
-            kernels.board_lane(lw, lane, e, queue, past, delay[e])
+            kernels.board_step(ta, lw, lane, e, queue, past, delay[e], world, rng)
         kernels.fly_lanes(lw, n, past.shape[1], level, dt, k)
         for lane in range(n):
             e = lane_e[lane]

@@ -433,15 +433,22 @@ def task_step_row(ta, st, e, mem, obs, o, flags):
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def board_row(ta, L, l, state, e, queue, past, delay, params, world, rng, dt):
-    """Row e's control step up to its physics, into lane l (its command already in queue[0]):
-    its vehicle parameters and state, the wind (wind_row), the link's loss (lose_action_row) and
-    the command queue (board_lane)."""
-    dynamics.load_params_lane(L, l, params, e, dt)
+def board_step(ta, L, l, e, queue, past, delay, world, rng):
+    """Row e's inputs to its control step's physics in lane l, which holds its state and
+    parameters already (its command in queue[0]): the wind (wind_row), the link's loss
+    (lose_action_row) and the command queue (board_lane)."""
     dynamics.set_wind_lane(L, l, wind_row(ta, world, e, rng))
     lose_action_row(ta, e, rng, queue, past)
-    dynamics.load_state_lane(L, l, state, e)
     board_lane(L, l, e, queue, past, delay)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def board_row(ta, L, l, state, e, queue, past, delay, params, world, rng, dt):
+    """Row e's control step up to its physics, into lane l (its command already in queue[0]):
+    its vehicle parameters and state, then board_step."""
+    dynamics.load_params_lane(L, l, params, e, dt)
+    dynamics.load_state_lane(L, l, state, e)
+    board_step(ta, L, l, e, queue, past, delay, world, rng)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
